@@ -1,0 +1,31 @@
+"""One Taichi runtime (CPU) for the whole test session, with the offline cache on."""
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = Path(__file__).resolve().parent / "scenes"
+sys.path.insert(0, str(ROOT))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def taichi_runtime():
+    import tisph
+
+    arch = tisph.init(os.environ.get("TISPH_TEST_ARCH", "cpu"))
+    yield arch
+
+
+@pytest.fixture
+def scene_path():
+    return lambda name: str(SCENES / f"{name}.toml")
+
+
+def make_sim(scene_or_name, overrides=()):
+    import tisph
+
+    scene = tisph.load_scene(scene_or_name, list(overrides)) if isinstance(scene_or_name, str) else scene_or_name
+    return tisph.Simulation(scene)

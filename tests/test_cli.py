@@ -1,0 +1,69 @@
+"""`tisph run` writes the documented outputs; the CLI is a thin layer over the API."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from conftest import SCENES
+from tisph import cli
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_run_writes_outputs(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli.main(["run", str(SCENES / "gate_coarse.toml"), "--out", str(out), "--until", "0.2",
+                     "--snapshots", "0.1", "--quiet"])
+    assert code == 0
+    msg = capsys.readouterr().out
+    assert "simulated 0.2 s" in msg and "particle-steps/s" in msg
+    series = _rows(out / "series.csv")
+    assert [float(r["t"]) for r in series] == pytest.approx([0.0, 0.05, 0.1, 0.15, 0.2])
+    for col in ("dt", "gate_opening", "kinetic_energy", "potential_energy", "mechanical_energy", "max_speed",
+                "max_density_error", "mean_density_error", "n_left", "n_right", "level_0", "level_1", "lost"):
+        assert col in series[0]
+    assert float(series[-1]["gate_opening"]) == pytest.approx(0.08)
+    probes = _rows(out / "probes.csv")
+    assert {r["id"] for r in probes} == {"100", "300"}
+    assert list(probes[0]) == ["t", "id", "x", "y", "ux", "uy", "vx", "vy"]
+    assert float(probes[0]["ux"]) == 0.0
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "finished" and meta["steps"] > 0 and meta["arch"] in ("x64", "arm64")
+    assert meta["scene"]["physics"]["density"] == "continuity"
+    for k in ("tisph", "taichi", "numpy"):
+        assert k in meta["versions"]
+    snaps = sorted((out / "snapshots").glob("*.npz"))
+    assert [s.name for s in snaps] == ["000000.npz", "000001.npz", "000002.npz"]
+    z = np.load(snaps[-1])
+    assert set(z.files) >= {"t", "id", "kind", "x", "v", "rho", "p", "m"}
+    assert z["x"].shape == (len(z["id"]), 2) and float(z["t"]) == pytest.approx(0.2)
+    assert set(np.unique(z["kind"])) == {0, 1, 2}
+
+
+def test_scenes_lists_builtins(capsys):
+    assert cli.main(["scenes"]) == 0
+    out = capsys.readouterr().out
+    assert "gate" in out and "dam_break_3d" in out
+
+
+def test_bad_arch_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", "gate", "--arch", "tpu"])
+    assert e.value.code == 2
+
+
+def test_3d_scene_runs(tmp_path):
+    import tisph
+
+    s = tisph.load_scene("dam_break_3d")
+    sim = tisph.Simulation(s)
+    sim.advance_to(0.05)
+    d = sim.diagnostics()
+    assert d["nonfinite"] == 0 and d["lost"] == 0 and d["kinetic_energy"] > 0
+    assert sim.state()["x"].shape[1] == 3
+    sim.close()

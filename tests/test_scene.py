@@ -1,0 +1,151 @@
+"""Scene validation: every invalid case exits 2 naming the dotted key, writes nothing."""
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from tisph import cli
+from tisph.scene import SCENES_DIR, SceneError, apply_override, builtin_scenes, load_scene
+
+GATE = (SCENES_DIR / "gate.toml").read_text()
+
+
+def _write(tmp_path, text, name="bad.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _run_cli(args, capsys):
+    code = cli.main(args)
+    err = capsys.readouterr().err
+    return code, err
+
+
+CASES = [
+    ("unknown key", GATE.replace('density = "continuity"', 'densty = "continuity"'),
+     "physics.densty: unknown key", "did you mean 'density'"),
+    ("wrong type", GATE.replace("dx = 0.02", 'dx = "fine"'), "dx: must be a number", ""),
+    ("out of range", GATE.replace("h_factor = 1.3", "h_factor = 5.0"), "physics.h_factor: out of range",
+     "allowed: [1, 2.5]"),
+    ("bad choice", GATE.replace('density = "continuity"', 'density = "sum"'), "physics.density: invalid value",
+     "allowed: continuity, summation, shepard"),
+    ("fluid inside gate", GATE.replace("max = [1.02, 1.02]", "max = [1.06, 1.02]"), "fluid[0]: block",
+     "inside body[0] (gate)"),
+    ("fluid inside wall", GATE.replace("min = [0.0, 0.0]\nmax = [1.02, 1.02]", "min = [-0.04, 0.0]\nmax = [1.02, 1.02]"),
+     "fluid[0]: block", "inside wall[0]"),
+    ("table not increasing", GATE.replace("t = [0.0, 0.3, 1.5, 1.8]", "t = [0.0, 0.3, 0.2, 1.8]"),
+     "body[0].motion.t: times must be strictly increasing", ""),
+    ("table lengths", GATE.replace("value = [0.0, 0.10, 0.10, 0.0]", "value = [0.0, 0.10, 0.0]"),
+     "body[0].motion.value: needs one value per time", ""),
+    ("vector length", GATE.replace("min = [0.0, 0.0]\nmax = [1.02, 1.02]", "min = [0.0, 0.0, 0.0]\nmax = [1.02, 1.02]"),
+     "fluid[0].min: must have 2 components", ""),
+    ("track id", GATE.replace("track = [400, 1352]", "track = [400, 9999]"), "output.track[1]: id 9999 does not exist",
+     "allowed: 1..2601"),
+    ("fixed dt", GATE.replace("cfl = 0.25", "cfl = 0.25\ndt = 0.01"), "time.dt: 0.01 s is above the stability limit", ""),
+    ("unknown effect", GATE.replace("[effects.gravity]", "[effects.gravty]"), "effects.gravty: unknown key",
+     "did you mean 'gravity'"),
+    ("missing", GATE.replace("dx = 0.02\n", ""), "dx: missing", ""),
+    ("unknown law", GATE.replace('law = "table"', 'law = "tabel"'), "body[0].motion.law: invalid value",
+     "did you mean 'table'"),
+    ("thin gate", GATE.replace("min = [1.02, 0.0]\nmax = [1.08, 1.2]", "min = [1.02, 0.0]\nmax = [1.04, 1.2]"),
+     "body[0].max: body is 0.02 m thick", "kernel support"),
+    ("top-level typo", GATE.replace("end_time = 6.0", "endtime = 6.0"), "endtime: unknown key", "did you mean 'end_time'"),
+    ("not toml", "dim = = 2\n", "not valid TOML", ""),
+]
+
+
+@pytest.mark.parametrize("label,text,key,extra", CASES, ids=[c[0] for c in CASES])
+def test_invalid_scene_exit_2_with_key(tmp_path, capsys, label, text, key, extra):
+    path = _write(tmp_path, text)
+    out = tmp_path / "out"
+    code, err = _run_cli(["run", str(path), "--out", str(out), "--quiet"], capsys)
+    assert code == 2
+    assert f"tisph: error: {path}: {key}" in err
+    assert extra in err
+    assert "Traceback" not in err
+    assert not out.exists(), "nothing may be written for an invalid scene"
+
+
+def test_all_errors_collected(tmp_path):
+    text = GATE.replace("h_factor = 1.3", "h_factor = 9.0").replace('density = "continuity"', 'density = "x"')
+    with pytest.raises(SceneError) as e:
+        load_scene(str(_write(tmp_path, text)))
+    keys = [line.split(":")[0] for line in e.value.errors]
+    assert "physics.h_factor" in keys and "physics.density" in keys
+
+
+def test_set_overrides_are_validated(tmp_path, capsys):
+    out = tmp_path / "out"
+    code, err = _run_cli(["run", "gate", "--set", "physics.momentum=foo", "--out", str(out), "--quiet"], capsys)
+    assert code == 2 and "physics.momentum: invalid value 'foo'" in err and not out.exists()
+    s = load_scene("gate", ["physics.density=shepard", "body[0].motion.value=[0, 0.2, 0.2, 0]",
+                            "effects.artificial_viscosity.alpha=0.1"])
+    assert s.physics.density == "shepard"
+    assert s.bodies[0].motion.value == (0.0, 0.2, 0.2, 0.0)
+    assert s.effect("artificial_viscosity")["alpha"] == 0.1
+
+
+def test_override_paths():
+    raw = {"a": {"b": 1}, "body": [{"motion": {"t": [0, 1]}}]}
+    apply_override(raw, "a.c=2.5")
+    apply_override(raw, "body[0].motion.t=[0, 2]")
+    apply_override(raw, "a.name=hello")
+    assert raw == {"a": {"b": 1, "c": 2.5, "name": "hello"}, "body": [{"motion": {"t": [0, 2]}}]}
+    with pytest.raises(ValueError):
+        apply_override(raw, "body[3].x=1")
+    with pytest.raises(ValueError):
+        apply_override(raw, "noequals")
+
+
+def test_unknown_scene_name(capsys):
+    code, err = _run_cli(["check", "gat"], capsys)
+    assert code == 2 and "did you mean 'gate'" in err
+
+
+def test_builtin_scenes_valid_and_described():
+    names = [n for n, _ in builtin_scenes()]
+    for required in ("gate", "dam_break", "hydrostatic", "dam_break_3d"):
+        assert required in names
+    for name, desc in builtin_scenes():
+        s = load_scene(name)
+        assert desc and s.derived.n_fluid > 0
+        text = (SCENES_DIR / f"{name}.toml").read_text()
+        assert text.startswith("#"), f"{name}.toml must open with a comment"
+
+
+def test_gate_scene_is_the_papers():
+    s = load_scene("gate")
+    d = s.derived
+    assert d.n_fluid == 2601 and s.dim == 2 and s.dx == 0.02 and s.end_time == 6.0
+    assert s.bodies[0].min == (1.02, 0.0) and s.bodies[0].max == (1.08, 1.2)
+    assert s.output.track == (400, 1352)
+    assert d.c0 == pytest.approx(10 * (2 * 9.81 * 1.02) ** 0.5)
+    from tisph.boundaries import lattice
+
+    pts = lattice(s.fluids[0].min, s.fluids[0].max, s.dx)
+    assert pts[399] == pytest.approx([0.15, 0.85]) and pts[1351] == pytest.approx([0.53, 0.51])
+
+
+def test_check_prints_derived(capsys):
+    assert cli.main(["check", "gate"]) == 0
+    out = capsys.readouterr().out
+    for word in ("2601", "h = 0.026", "c0 = 44.7", "acoustic", "force", "viscous"):
+        assert word in out
+
+
+def test_no_traceback_from_the_console(tmp_path):
+    bad = _write(tmp_path, GATE.replace("dim = 2", "dim = 4"))
+    r = subprocess.run([sys.executable, "-m", "tisph", "check", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "dim: invalid value 4 (allowed: 1, 2, 3)" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_schema_lists_every_section(capsys):
+    assert cli.main(["schema"]) == 0
+    out = capsys.readouterr().out
+    for key in ("`dx`", "`physics.density`", "`[[wall]] layers`", "`effects.gravity.g`", "`output.gauges`"):
+        assert key in out

@@ -1,0 +1,27 @@
+"""tisph: a Taichi-based interactive and real-time WCSPH sandbox.
+
+    import tisph
+    scene = tisph.load_scene("gate")
+    sim = tisph.Simulation(scene)      # initialises Taichi on the CPU unless tisph.init ran
+    sim.run(until=1.0)
+    state = sim.state()                # numpy arrays
+
+Nothing here initialises Taichi at import time.
+"""
+
+__version__ = "0.1.0"
+
+from .runtime import init  # noqa: E402
+from .scene import SceneError, load_scene  # noqa: E402
+
+
+def __getattr__(name):
+    # The solver imports taichi; load it only when asked for.
+    if name == "Simulation":
+        from .solver import Simulation
+
+        return Simulation
+    raise AttributeError(name)
+
+
+__all__ = ["init", "load_scene", "SceneError", "Simulation", "__version__"]

@@ -1,0 +1,78 @@
+"""SPH smoothing kernels as Taichi functions, generic in the dimension.
+
+The founding paper (Nastasescu & Gavrila, AFASES 2012) uses the cubic B-spline of its
+eq. (9); the support radius is 2h in every dimension.
+"""
+
+
+import math
+
+import taichi as ti
+
+CUBIC_SPLINE_ALPHA = {1: 2.0 / 3.0, 2: 10.0 / (7.0 * math.pi), 3: 1.0 / math.pi}
+
+
+@ti.data_oriented
+class CubicSpline:
+    """Cubic B-spline, paper eq. (9): W = alpha/h^n * f(s), s = r/h, support 2h.
+
+    f(s) = 1 - 1.5 s^2 + 0.75 s^3 for 0 <= s < 1, 0.25 (2 - s)^3 for 1 <= s < 2, else 0;
+    alpha = 2/3, 10/(7 pi), 1/pi in 1D, 2D, 3D. Units: W in 1/m^n, grad W in 1/m^(n+1).
+    """
+
+    name = "cubic_spline"
+    support_factor = 2.0
+
+    def __init__(self, dim: int, h: float):
+        if dim not in CUBIC_SPLINE_ALPHA:
+            raise ValueError(f"dim must be 1, 2 or 3, got {dim}")
+        self.dim = dim
+        self.h = float(h)
+        self.radius = self.support_factor * self.h
+        self.sigma = CUBIC_SPLINE_ALPHA[dim] / self.h**dim
+
+    @ti.func
+    def W(self, r):
+        """Kernel value at distance r (eq. 9)."""
+        s = r / self.h
+        f = 0.0
+        if s < 1.0:
+            f = 1.0 - 1.5 * s * s + 0.75 * s * s * s
+        elif s < 2.0:
+            f = 0.25 * (2.0 - s) * (2.0 - s) * (2.0 - s)
+        return self.sigma * f
+
+    @ti.func
+    def dW_dr(self, r):
+        """Radial derivative dW/dr of eq. (9)."""
+        s = r / self.h
+        df = 0.0
+        if s < 1.0:
+            df = -3.0 * s + 2.25 * s * s
+        elif s < 2.0:
+            df = -0.75 * (2.0 - s) * (2.0 - s)
+        return self.sigma * df / self.h
+
+    @ti.func
+    def grad_W(self, xij, r):
+        """grad_i W_ij = dW/dr * x_ij / r, with x_ij = x_i - x_j; zero at r = 0."""
+        g = ti.Vector.zero(ti.f32, self.dim)
+        if r > 1e-6 * self.h:
+            g = (self.dW_dr(r) / r) * xij
+        return g
+
+    def W_host(self, r: float) -> float:
+        """Same kernel in plain Python, for the derived quantities that `tisph check` shows."""
+        s = r / self.h
+        if s < 1.0:
+            return self.sigma * (1.0 - 1.5 * s * s + 0.75 * s**3)
+        if s < 2.0:
+            return self.sigma * 0.25 * (2.0 - s) ** 3
+        return 0.0
+
+
+KERNELS = {"cubic_spline": CubicSpline}
+
+
+def make_kernel(name: str, dim: int, h: float):
+    return KERNELS[name](dim, h)

@@ -1,0 +1,122 @@
+"""Neighbour search on a uniform grid, rebuilt by a counting sort every step.
+
+Cells have the kernel's support radius as edge, so every neighbour of a particle lies in
+the 3^dim cells around its own. The build is: count particles per cell (atomic), an
+exclusive prefix sum over the cells, then a scatter of particle indices into cell order.
+No O(N^2) pass anywhere. The prefix sum is written here (blocked: serial scans inside
+blocks run in parallel, one short serial scan over block sums, a parallel add) because
+Taichi 1.7's `PrefixSumExecutor` refuses the x64 backend and was seen to return wrong
+sums on Vulkan lavapipe.
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+SCAN_BLOCK = 256
+
+
+@ti.data_oriented
+class NeighbourGrid:
+    """Cell-sorted particle index over the box [lo, hi] with cells of edge `cell`.
+
+    Particles outside the box are counted in the nearest edge cell (so nothing reads out
+    of bounds); the solver reports them as lost.
+    """
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, dim: int, lo, hi, cell: float, serial_light: bool):
+        self.dim = dim
+        self.n = n
+        self.cell = float(cell)
+        self.lo = [float(v) for v in lo]
+        self.res = [max(1, int(math.ceil((float(h) - float(l)) / self.cell))) for l, h in zip(lo, hi)]
+        self.n_cells = int(np.prod(self.res))
+        self.n_blocks = (self.n_cells + SCAN_BLOCK - 1) // SCAN_BLOCK
+        self.serial_light = serial_light
+        self.cell_count = ti.field(ti.i32)
+        self.cell_start = ti.field(ti.i32)
+        self.block_sum = ti.field(ti.i32)
+        self.cell_of = ti.field(ti.i32)
+        self.rank = ti.field(ti.i32)
+        self.sorted_ids = ti.field(ti.i32)
+        fb.dense(ti.i, self.n_cells).place(self.cell_count)
+        fb.dense(ti.i, self.n_cells).place(self.cell_start)
+        fb.dense(ti.i, self.n_blocks).place(self.block_sum)
+        for f in (self.cell_of, self.rank, self.sorted_ids):
+            fb.dense(ti.i, n).place(f)
+
+    @ti.func
+    def cell_coord(self, xi):
+        """Integer cell coordinates of a position, clamped to the grid."""
+        c = ti.Vector.zero(ti.i32, self.dim)
+        for d in ti.static(range(self.dim)):
+            k = ti.cast(ti.floor((xi[d] - self.lo[d]) / self.cell), ti.i32)
+            c[d] = ti.min(ti.max(k, 0), self.res[d] - 1)
+        return c
+
+    @ti.func
+    def linear(self, c):
+        idx = 0
+        for d in ti.static(range(self.dim)):
+            idx = idx * self.res[d] + c[d]
+        return idx
+
+    @ti.func
+    def in_grid(self, c):
+        ok = True
+        for d in ti.static(range(self.dim)):
+            if c[d] < 0 or c[d] >= self.res[d]:
+                ok = False
+        return ok
+
+    @ti.kernel
+    def build(self, x: ti.template()):
+        """Counting sort of all particles by cell (count, blocked exclusive scan, scatter)."""
+        ti.loop_config(serialize=self.serial_light)
+        for c in range(self.n_cells):
+            self.cell_count[c] = 0
+        ti.loop_config(serialize=self.serial_light)
+        for i in range(self.n):
+            c = self.linear(self.cell_coord(x[i]))
+            self.cell_of[i] = c
+            self.rank[i] = ti.atomic_add(self.cell_count[c], 1)
+        ti.loop_config(serialize=self.serial_light)
+        for b in range(self.n_blocks):
+            s = 0
+            for k in range(SCAN_BLOCK):
+                c = b * SCAN_BLOCK + k
+                if c < self.n_cells:
+                    self.cell_start[c] = s
+                    s += self.cell_count[c]
+            self.block_sum[b] = s
+        for _ in range(1):
+            s = 0
+            for b in range(self.n_blocks):
+                t = self.block_sum[b]
+                self.block_sum[b] = s
+                s += t
+        ti.loop_config(serialize=self.serial_light)
+        for c in range(self.n_cells):
+            self.cell_start[c] += self.block_sum[c // SCAN_BLOCK]
+        ti.loop_config(serialize=self.serial_light)
+        for i in range(self.n):
+            self.sorted_ids[self.cell_start[self.cell_of[i]] + self.rank[i]] = i
+
+    @ti.func
+    def for_each_neighbour(self, i, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template()):
+        """Call task(i, j, x_ij, r, ret) for every particle j (i included) with r < radius."""
+        xi = x[i]
+        ci = self.cell_coord(xi)
+        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
+            c = ci + off
+            if self.in_grid(c):
+                lin = self.linear(c)
+                start = self.cell_start[lin]
+                for k in range(start, start + self.cell_count[lin]):
+                    j = self.sorted_ids[k]
+                    xij = xi - x[j]
+                    r = xij.norm()
+                    if r < radius:
+                        task(i, j, xij, r, ret)

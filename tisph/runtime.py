@@ -1,0 +1,100 @@
+"""One Taichi runtime per process: explicit initialisation and arch choice.
+
+Nothing here runs at import. `init()` is called once by the CLI, the test session or
+the first `Simulation` built without it. Taichi silently falls back to the CPU when an
+asked-for backend is missing, so `init()` reports the arch actually obtained.
+"""
+
+from __future__ import annotations
+
+import os
+
+ARCH_CHOICES = ("cpu", "gpu", "cuda", "vulkan", "metal")
+
+_state: dict = {"arch": None, "requested": None}
+
+
+class ArchError(RuntimeError):
+    """The requested arch cannot be obtained."""
+
+
+def _taichi():
+    import taichi as ti
+
+    return ti
+
+
+def _offline_cache_dir() -> str:
+    base = os.environ.get("TISPH_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "tisph", "ticache"
+    )
+    os.makedirs(base, exist_ok=True)
+    return base
+
+
+def _arch_name(arch) -> str:
+    return str(arch).split(".")[-1]
+
+
+def init(arch: str = "cpu", *, quiet: bool = True, debug: bool = False) -> str:
+    """Initialise Taichi once and return the name of the arch obtained (e.g. 'x64').
+
+    `gpu` tries CUDA, then Metal, then Vulkan, and takes the first that starts; on a
+    machine with no GPU, Vulkan would be a software rasteriser (lavapipe) slower than
+    the CPU backend, which is why the default is `cpu` and `gpu` must be asked for.
+    A second call with the same request is a no-op; with another one it is an error.
+    """
+    if arch not in ARCH_CHOICES:
+        raise ArchError(f"--arch: unknown arch {arch!r} (allowed: {', '.join(ARCH_CHOICES)})")
+    if _state["arch"] is not None:
+        if _state["requested"] != arch:
+            raise ArchError(
+                f"Taichi already runs on {_state['arch']} (asked for {_state['requested']});"
+                f" one runtime per process, cannot switch to {arch}"
+            )
+        return _state["arch"]
+    ti = _taichi()
+    kwargs = dict(
+        default_fp=ti.f32,
+        default_ip=ti.i32,
+        offline_cache=True,
+        offline_cache_file_path=_offline_cache_dir(),
+        debug=debug,
+        log_level=ti.WARN if quiet else ti.INFO,
+    )
+    if arch == "cpu":
+        candidates = [ti.cpu]
+    elif arch == "gpu":
+        candidates = [ti.cuda, ti.metal, ti.vulkan]
+    else:
+        candidates = [getattr(ti, arch)]
+    obtained = None
+    for cand in candidates:
+        ti.init(arch=cand, **kwargs)
+        got = ti.lang.impl.current_cfg().arch
+        if arch == "cpu" or got == cand:
+            obtained = got
+            break
+        ti.reset()
+    if obtained is None:
+        ti.init(arch=ti.cpu, **kwargs)
+        obtained = ti.lang.impl.current_cfg().arch
+    _state["arch"] = _arch_name(obtained)
+    _state["requested"] = arch
+    return _state["arch"]
+
+
+def ensure(arch: str = "cpu") -> str:
+    """Initialise with `arch` unless a runtime already exists; return the arch obtained."""
+    if _state["arch"] is not None:
+        return _state["arch"]
+    return init(arch)
+
+
+def current_arch() -> str | None:
+    """Name of the arch obtained by `init`, or None before it."""
+    return _state["arch"]
+
+
+def is_cpu() -> bool:
+    return _state["arch"] in ("x64", "arm64")

@@ -1,0 +1,772 @@
+"""Scene files (TOML): one declaration per parameter, one validating pass, frozen objects.
+
+Every parameter is declared once below (key, type, default, unit, range or choices, one
+line of doc). That declaration drives validation, the error messages, the defaults and
+the generated format reference (`tisph schema`). Loading collects *all* errors before
+reporting; each reads `FILE: section.key: what is wrong (allowed: ...)`.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import boundaries
+
+REQUIRED = object()
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+SCENES_DIR = ASSETS / "scenes"
+CFL_MAX = 0.5
+DENSITY_FORMS = ("continuity", "summation", "shepard")
+MOMENTUM_FORMS = ("rho_squared", "rho_product")
+
+
+class SceneError(Exception):
+    """A scene could not be loaded; `errors` holds every '<key>: <message>' found."""
+
+    def __init__(self, path: str, errors: list[str]):
+        self.path = path
+        self.errors = errors
+        super().__init__("\n".join(f"{path}: {e}" for e in errors))
+
+
+@dataclass(frozen=True)
+class Param:
+    key: str
+    type: str  # float | int | bool | str | vec | floats | ints | gauges
+    default: Any = REQUIRED
+    unit: str = ""
+    doc: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple | None = None
+    min_len: int = 0
+
+    def allowed(self) -> str:
+        if self.choices:
+            return ", ".join(map(str, self.choices))
+        lo = "-inf" if self.lo is None else f"{self.lo:g}"
+        hi = "inf" if self.hi is None else f"{self.hi:g}"
+        if self.type in ("float", "int", "vec", "floats", "ints"):
+            return f"{'(' if self.lo_open else '['}{lo}, {hi}]"
+        return self.type
+
+
+def P(key, type, default=REQUIRED, unit="", doc="", **kw) -> Param:
+    return Param(key, type, default, unit, doc, **kw)
+
+
+TOP = [
+    P("name", "str", "", doc="scene name (defaults to the file name)"),
+    P("description", "str", "", doc="one line shown by `tisph scenes`"),
+    P("dim", "int", doc="spatial dimension", choices=(1, 2, 3)),
+    P("dx", "float", unit="m", doc="particle spacing", lo=0.0, lo_open=True, hi=1.0),
+    P("end_time", "float", unit="s", doc="simulated time of a run", lo=0.0, lo_open=True, hi=1e4),
+]
+DOMAIN = [
+    P("min", "vec", None, "m", "lower corner of the simulated box (default: geometry + 4 cells, + half its height on top)"),
+    P("max", "vec", None, "m", "upper corner; a particle that leaves the box is lost"),
+]
+FLUID = [
+    P("min", "vec", unit="m", doc="lower corner of the block filled with fluid particles"),
+    P("max", "vec", unit="m", doc="upper corner of the block"),
+    P("velocity", "vec", None, "m/s", "initial velocity (default zero)"),
+    P("pressure", "str", "hydrostatic", doc="initial pressure", choices=("hydrostatic", "zero")),
+]
+WALL = [
+    P("kind", "str", doc="tank: walls around [min, max]; box: a solid block", choices=("tank", "box")),
+    P("min", "vec", unit="m", doc="tank: fluid side of the walls; box: lower corner"),
+    P("max", "vec", unit="m", doc="tank: inner upper corner (the wall top); box: upper corner"),
+    P("layers", "int", 3, doc="tank: wall thickness in particle layers", lo=1, hi=10),
+    P("open_top", "bool", True, doc="tank: no lid"),
+]
+BODY = [
+    P("name", "str", "", doc="label used in outputs"),
+    P("min", "vec", unit="m", doc="lower corner of the rigid block at t = 0"),
+    P("max", "vec", unit="m", doc="upper corner of the rigid block at t = 0"),
+]
+MOTION_COMMON = [
+    P("law", "str", doc="prescribed displacement law", choices=("table", "linear", "smoothstep", "sine")),
+    P("axis", "str", doc="direction of motion", choices=("x", "y", "z")),
+]
+MOTION_LAWS = {
+    "table": [
+        P("t", "floats", unit="s", doc="table times, strictly increasing", min_len=2, lo=0.0),
+        P("value", "floats", unit="m", doc="displacement at each time", min_len=2),
+    ],
+    "linear": [
+        P("t0", "float", unit="s", doc="ramp start", lo=0.0),
+        P("t1", "float", unit="s", doc="ramp end (> t0)", lo=0.0),
+        P("start", "float", 0.0, "m", "displacement before t0"),
+        P("end", "float", unit="m", doc="displacement after t1"),
+    ],
+    "sine": [
+        P("amplitude", "float", unit="m", doc="amplitude"),
+        P("period", "float", unit="s", doc="period", lo=0.0, lo_open=True),
+        P("phase", "float", 0.0, "rad", "phase at t = 0"),
+        P("offset", "float", 0.0, "m", "mean displacement"),
+    ],
+}
+MOTION_LAWS["smoothstep"] = MOTION_LAWS["linear"]
+PHYSICS = [
+    P("rho0", "float", 1000.0, "kg/m^3", "rest density", lo=0.0, lo_open=True),
+    P("h_factor", "float", 1.3, "", "smoothing length h = h_factor * dx", lo=1.0, hi=2.5),
+    P("c0", "float", None, "m/s", "speed of sound (default 10 x max(sqrt(2 g H), |v0|, body speed))",
+      lo=0.0, lo_open=True),
+    P("gamma", "float", 7.0, "", "Tait EOS exponent", lo=1.0, hi=10.0),
+    P("density", "str", "continuity", doc="density: continuity eq. (10), summation (11), Shepard (12)",
+      choices=DENSITY_FORMS),
+    P("momentum", "str", "rho_squared",
+      doc="momentum: rho_squared = eq. (14) p_i/rho_i^2 + p_j/rho_j^2; rho_product = eq. (13)",
+      choices=MOMENTUM_FORMS),
+    P("kernel", "str", "cubic_spline", doc="smoothing kernel, eq. (9)", choices=("cubic_spline",)),
+]
+TIME = [
+    P("cfl", "float", 0.25, "", "time-step factor on the acoustic, force and viscous limits",
+      lo=0.0, lo_open=True, hi=CFL_MAX),
+    P("dt", "float", None, "s", "fixed time step (default: adaptive); refused above the stability limit",
+      lo=0.0, lo_open=True),
+]
+OUTPUT = [
+    P("interval", "float", 0.02, "s", "output interval of series.csv and probes.csv", lo=0.0, lo_open=True),
+    P("track", "ints", (), doc="fluid particle ids (1-based) written to probes.csv", lo=1),
+    P("gauges", "gauges", (), "m", "level gauges: x (2D) or [x, y] (3D) of vertical gauge lines"),
+]
+EFFECTS = {
+    "gravity": [P("g", "vec", unit="m/s^2", doc="gravitational acceleration")],
+    "artificial_viscosity": [
+        P("alpha", "float", 0.02, "", "Monaghan (1992) linear coefficient", lo=0.0, hi=5.0),
+        P("beta", "float", 0.0, "", "Monaghan (1992) quadratic coefficient", lo=0.0, hi=5.0),
+    ],
+}
+SECTIONS = {"domain": DOMAIN, "physics": PHYSICS, "time": TIME, "output": OUTPUT}
+ARRAYS = {"fluid": FLUID, "wall": WALL, "body": BODY}
+
+
+# ------------------------------------------------------------------ frozen scene objects
+@dataclass(frozen=True)
+class Box:
+    min: tuple
+    max: tuple
+
+
+@dataclass(frozen=True)
+class Fluid(Box):
+    velocity: tuple
+    pressure: str
+
+
+@dataclass(frozen=True)
+class Wall(Box):
+    kind: str
+    layers: int
+    open_top: bool
+
+
+@dataclass(frozen=True)
+class Motion:
+    law: str
+    axis: str
+    params: tuple  # ((key, value), ...)
+
+    def __getattr__(self, key):
+        for k, v in object.__getattribute__(self, "params"):
+            if k == key:
+                return v
+        raise AttributeError(key)
+
+
+@dataclass(frozen=True)
+class Body(Box):
+    name: str
+    motion: Motion
+
+
+@dataclass(frozen=True)
+class Physics:
+    rho0: float
+    h_factor: float
+    c0: float | None
+    gamma: float
+    density: str
+    momentum: str
+    kernel: str
+
+
+@dataclass(frozen=True)
+class Time:
+    cfl: float
+    dt: float | None
+
+
+@dataclass(frozen=True)
+class Output:
+    interval: float
+    track: tuple
+    gauges: tuple
+
+
+@dataclass(frozen=True)
+class Scene:
+    path: str
+    name: str
+    description: str
+    dim: int
+    dx: float
+    end_time: float
+    domain: Box
+    fluids: tuple
+    walls: tuple
+    bodies: tuple
+    physics: Physics
+    time: Time
+    output: Output
+    effects: tuple  # ((name, frozen dict as tuple of (key, value)), ...) in file order
+    raw: dict = field(compare=False, repr=False)
+    derived: "Derived" = field(compare=False, repr=False, default=None)
+
+    def effect(self, name: str) -> dict | None:
+        for n, params in self.effects:
+            if n == name:
+                return dict(params)
+        return None
+
+    @property
+    def gravity(self) -> tuple:
+        g = self.effect("gravity")
+        return tuple(g["g"]) if g else (0.0,) * self.dim
+
+
+@dataclass(frozen=True)
+class Derived:
+    h: float
+    radius: float
+    mass: float
+    c0: float
+    B: float
+    n_fluid_blocks: tuple
+    n_fluid: int
+    n_wall: int
+    n_body: int
+    u_max: float
+    dt_acoustic: float
+    dt_force: float
+    dt_viscous: float
+    dt: float
+    domain: Box
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items() if k != "domain"} | {
+            "domain": {"min": list(self.domain.min), "max": list(self.domain.max)}
+        }
+
+
+# ------------------------------------------------------------------ validation machinery
+class _Check:
+    def __init__(self):
+        self.errors: list[str] = []
+
+    def err(self, key: str, msg: str):
+        self.errors.append(f"{key}: {msg}")
+
+    def table(self, data, key: str, params: list[Param], dim: int | None, extra: tuple = ()):
+        """Validate one TOML table against its declared params; return {key: value}."""
+        out = {}
+        if not isinstance(data, dict):
+            self.err(key, f"must be a table, got {type(data).__name__}")
+            return None
+        known = [p.key for p in params] + list(extra)
+        for k in data:
+            if k not in known:
+                self.unknown(f"{key}.{k}" if key else k, k, known)
+        for p in params:
+            full = f"{key}.{p.key}" if key else p.key
+            if p.key not in data:
+                if p.default is REQUIRED:
+                    self.err(full, f"missing (required; {p.doc})")
+                else:
+                    out[p.key] = p.default
+                continue
+            out[p.key] = self.value(full, data[p.key], p, dim)
+        return out
+
+    def unknown(self, full: str, k: str, known: list[str]):
+        close = difflib.get_close_matches(k, known, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        self.err(full, f"unknown key (allowed: {', '.join(known)}){hint}")
+
+    def value(self, key: str, v, p: Param, dim: int | None):
+        def num(x):
+            return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+        def in_range(x) -> bool:
+            if p.lo is not None and (x < p.lo or (p.lo_open and x == p.lo)):
+                return False
+            if p.hi is not None and x > p.hi:
+                return False
+            return True
+
+        bad = None
+        if p.type == "float":
+            if not num(v) or not math.isfinite(v):
+                bad = f"must be a number, got {v!r}"
+            else:
+                v = float(v)
+        elif p.type == "int":
+            if not isinstance(v, int) or isinstance(v, bool):
+                bad = f"must be an integer, got {v!r}"
+        elif p.type == "bool":
+            if not isinstance(v, bool):
+                bad = f"must be true or false, got {v!r}"
+        elif p.type == "str":
+            if not isinstance(v, str):
+                bad = f"must be a string, got {v!r}"
+        elif p.type in ("vec", "floats", "ints"):
+            want_int = p.type == "ints"
+            ok = isinstance(v, list) and all(
+                (isinstance(x, int) and not isinstance(x, bool)) if want_int else (num(x) and math.isfinite(x))
+                for x in v
+            )
+            if not ok:
+                bad = f"must be a list of {'integers' if want_int else 'numbers'}, got {v!r}"
+            elif p.type == "vec" and dim is not None and len(v) != dim:
+                bad = f"must have {dim} components (dim = {dim}), got {len(v)}"
+            elif len(v) < p.min_len:
+                bad = f"needs at least {p.min_len} entries, got {len(v)}"
+            else:
+                v = tuple(int(x) if want_int else float(x) for x in v)
+                if not all(in_range(x) for x in v):
+                    self.err(key, f"out of range, got {list(v)} (allowed: {p.allowed()})")
+                return v
+        elif p.type == "gauges":
+            return self.gauges(key, v, dim)
+        if bad:
+            self.err(key, bad)
+            return None
+        if p.choices is not None and v not in p.choices:
+            close = difflib.get_close_matches(str(v), [str(c) for c in p.choices], n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            self.err(key, f"invalid value {v!r} (allowed: {p.allowed()}){hint}")
+            return None
+        if p.type in ("float", "int") and not in_range(v):
+            self.err(key, f"out of range, got {v!r} (allowed: {p.allowed()})")
+            return None
+        return v
+
+    def gauges(self, key, v, dim):
+        if not isinstance(v, list):
+            self.err(key, f"must be a list, got {v!r}")
+            return ()
+        out = []
+        for k, g in enumerate(v):
+            if dim is not None and dim <= 2 and isinstance(g, (int, float)) and not isinstance(g, bool):
+                out.append((float(g),))
+            elif isinstance(g, list) and dim is not None and len(g) == dim - 1 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in g
+            ):
+                out.append(tuple(float(x) for x in g))
+            else:
+                want = "a number (the gauge's x)" if dim == 2 else f"a list of {(dim or 1) - 1} numbers"
+                self.err(f"{key}[{k}]", f"must be {want}, got {g!r}")
+        return tuple(out)
+
+
+# ------------------------------------------------------------------ overrides (--set)
+def _parse_path(path: str):
+    """'body[0].motion.t' -> ['body', 0, 'motion', 't']."""
+    parts = []
+    for seg in path.split("."):
+        name, _, rest = seg.partition("[")
+        if not name:
+            raise ValueError(f"bad key {path!r}")
+        parts.append(name)
+        while rest:
+            idx, _, rest = rest.partition("]")
+            if not idx.isdigit():
+                raise ValueError(f"bad index in {path!r}")
+            parts.append(int(idx))
+            rest = rest.lstrip("[")
+    return parts
+
+
+def apply_override(raw: dict, assignment: str) -> None:
+    """Apply one `section.key=value` to the raw TOML dict; value parsed as TOML (else string)."""
+    if "=" not in assignment:
+        raise ValueError(f"--set {assignment!r}: expected section.key=value")
+    path, _, text = assignment.partition("=")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    parts = _parse_path(path.strip())
+    node = raw
+    for i, part in enumerate(parts[:-1]):
+        nxt = parts[i + 1]
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                raise ValueError(f"--set {path}: no entry [{part}]")
+            node = node[part]
+        else:
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {path}: {part!r} is not inside a table")
+            node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+    last = parts[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise ValueError(f"--set {path}: no entry [{last}]")
+        node[last] = value
+    else:
+        if not isinstance(node, dict):
+            raise ValueError(f"--set {path}: not a table")
+        node[last] = value
+
+
+# ------------------------------------------------------------------ loading
+def resolve_path(name_or_path: str) -> Path:
+    """A path to a .toml file, or the name of a built-in scene in assets/scenes/."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return SCENES_DIR / f"{name_or_path}.toml"
+
+
+def builtin_scenes() -> list[tuple[str, str]]:
+    """(name, description) of every built-in scene."""
+    out = []
+    for f in sorted(SCENES_DIR.glob("*.toml")):
+        try:
+            desc = tomllib.loads(f.read_text()).get("description", "")
+        except tomllib.TOMLDecodeError:
+            desc = "(unreadable)"
+        out.append((f.stem, desc))
+    return out
+
+
+def load_scene(name_or_path: str, overrides: list[str] | tuple = ()) -> Scene:
+    """Load, override and validate a scene; raise SceneError listing every problem."""
+    path = resolve_path(name_or_path)
+    shown = str(path)
+    if not path.exists():
+        known = [n for n, _ in builtin_scenes()]
+        close = difflib.get_close_matches(str(name_or_path), known, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise SceneError(str(name_or_path), [f"no such file or built-in scene (built-in: {', '.join(known)}){hint}"])
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(shown, [f"not valid TOML: {e}"]) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SceneError(shown, [f"cannot read: {e}"]) from None
+    errors = []
+    for o in overrides:
+        try:
+            apply_override(raw, o)
+        except ValueError as e:
+            errors.append(str(e))
+    if errors:
+        raise SceneError(shown, errors)
+    return from_dict(raw, shown, default_name=path.stem)
+
+
+def from_dict(raw: dict, path: str = "<scene>", default_name: str = "scene") -> Scene:
+    """Validate a scene given as a dict (the parsed TOML)."""
+    raw = copy.deepcopy(raw)
+    c = _Check()
+    known_top = [p.key for p in TOP] + list(SECTIONS) + list(ARRAYS) + ["effects"]
+    top = c.table({k: v for k, v in raw.items() if k in [p.key for p in TOP]}, "", TOP, None)
+    for k in raw:
+        if k not in known_top:
+            c.unknown(k, k, known_top)
+    dim = top.get("dim") if top else None
+    if dim not in (1, 2, 3):
+        raise SceneError(path, c.errors or ["dim: missing"])
+    sec = {name: c.table(raw.get(name, {}), name, params, dim) or {} for name, params in SECTIONS.items()}
+    arrays = {}
+    for name, params in ARRAYS.items():
+        items = raw.get(name, [])
+        if not isinstance(items, list):
+            c.err(name, f"must be an array of tables ([[{name}]]), got {type(items).__name__}")
+            items = []
+        extra = ("motion",) if name == "body" else ()
+        arrays[name] = [c.table(it, f"{name}[{k}]", params, dim, extra) or {} for k, it in enumerate(items)]
+    if not arrays["fluid"]:
+        c.err("fluid", "at least one [[fluid]] block is required")
+    motions = []
+    for k, it in enumerate(raw.get("body", []) if isinstance(raw.get("body"), list) else []):
+        key = f"body[{k}].motion"
+        m = it.get("motion") if isinstance(it, dict) else None
+        if m is None:
+            c.err(key, "missing (required: a [body.motion] table with a law)")
+            motions.append(None)
+            continue
+        if not isinstance(m, dict):
+            c.err(key, "must be a table")
+            motions.append(None)
+            continue
+        law = m.get("law")
+        law_params = MOTION_LAWS.get(law, []) if isinstance(law, str) else []
+        mv = c.table(m, key, MOTION_COMMON + law_params, dim)
+        motions.append(mv)
+    effects = []
+    raw_eff = raw.get("effects", {})
+    if not isinstance(raw_eff, dict):
+        c.err("effects", "must be a table of effect tables")
+        raw_eff = {}
+    for name, tbl in raw_eff.items():
+        if name not in EFFECTS:
+            c.unknown(f"effects.{name}", name, list(EFFECTS))
+            continue
+        v = c.table(tbl, f"effects.{name}", EFFECTS[name], dim)
+        if v is not None:
+            effects.append((name, tuple(v.items())))
+
+    scene = None
+    if not c.errors:
+        scene = _build(raw, path, default_name, top, sec, arrays, motions, effects)
+        _semantic_checks(c, scene)
+        if not c.errors:
+            scene = _with_derived(c, scene)
+    if c.errors:
+        raise SceneError(path, c.errors)
+    return scene
+
+
+def _build(raw, path, default_name, top, sec, arrays, motions, effects) -> Scene:
+    dim = top["dim"]
+    zero = (0.0,) * dim
+    fluids = tuple(Fluid(f["min"], f["max"], f["velocity"] or zero, f["pressure"]) for f in arrays["fluid"])
+    walls = tuple(Wall(w["min"], w["max"], w["kind"], w["layers"], w["open_top"]) for w in arrays["wall"])
+    bodies = tuple(
+        Body(b["min"], b["max"], b["name"] or f"body{k}",
+             Motion(m["law"], m["axis"], tuple((kk, vv) for kk, vv in m.items() if kk not in ("law", "axis"))))
+        for k, (b, m) in enumerate(zip(arrays["body"], motions))
+    )
+    d = sec["domain"]
+    return Scene(
+        path=path,
+        name=top["name"] or default_name,
+        description=top["description"],
+        dim=dim,
+        dx=top["dx"],
+        end_time=top["end_time"],
+        domain=Box(d["min"], d["max"]),
+        fluids=fluids,
+        walls=walls,
+        bodies=bodies,
+        physics=Physics(**sec["physics"]),
+        time=Time(**sec["time"]),
+        output=Output(**sec["output"]),
+        effects=tuple(effects),
+        raw=raw,
+    )
+
+
+def wall_solid_boxes(scene: Scene, w: Wall):
+    if w.kind == "tank":
+        return boundaries.tank_solid_boxes(list(w.min), list(w.max), w.layers, scene.dx, w.open_top)
+    return [(list(w.min), list(w.max))]
+
+
+def _body_travel_box(scene: Scene, b: Body):
+    """Bounding box of a body over its whole motion (sampled)."""
+    law = boundaries.make_law(b.motion)
+    axis = "xyz".index(b.motion.axis)
+    import numpy as np
+
+    ds = [law.evaluate(float(t))[0] for t in np.linspace(0.0, scene.end_time, 2001)]
+    lo, hi = list(b.min), list(b.max)
+    lo[axis] += min(ds)
+    hi[axis] += max(ds)
+    return lo, hi
+
+
+def _semantic_checks(c: _Check, s: Scene) -> None:
+    dim, dx = s.dim, s.dx
+    tol = 1e-9 + 1e-6 * dx
+    for k, b in enumerate(s.fluids):
+        for d in range(dim):
+            if b.max[d] - b.min[d] < dx - tol:
+                c.err(f"fluid[{k}].max", f"block thinner than one spacing dx = {dx:g} along axis {'xyz'[d]}")
+    for k, w in enumerate(s.walls):
+        if any(w.max[d] <= w.min[d] for d in range(dim)):
+            c.err(f"wall[{k}].max", "must be above min on every axis")
+    for k, b in enumerate(s.bodies):
+        if any(b.max[d] <= b.min[d] for d in range(dim)):
+            c.err(f"body[{k}].max", "must be above min on every axis")
+        m = b.motion
+        if "xyz".index(m.axis) >= dim:
+            c.err(f"body[{k}].motion.axis", f"axis {m.axis!r} does not exist in {dim}D (allowed: {', '.join('xyz'[:dim])})")
+        if m.law == "table":
+            if len(m.t) != len(m.value):
+                c.err(f"body[{k}].motion.value", f"needs one value per time ({len(m.t)}), got {len(m.value)}")
+            if any(b2 <= a2 for a2, b2 in zip(m.t, m.t[1:])):
+                c.err(f"body[{k}].motion.t", f"times must be strictly increasing, got {list(m.t)}")
+        elif m.law in ("linear", "smoothstep") and m.t1 <= m.t0:
+            c.err(f"body[{k}].motion.t1", f"must be greater than t0 = {m.t0:g}, got {m.t1:g}")
+    if c.errors:
+        return
+    support = 2.0 * s.physics.h_factor * dx
+    for k, w in enumerate(s.walls):
+        thick = [w.layers * dx] if w.kind == "tank" else [w.max[d] - w.min[d] for d in range(dim)]
+        if min(thick) < support - tol:
+            need = math.ceil(support / dx - 1e-9)
+            key = f"wall[{k}].layers" if w.kind == "tank" else f"wall[{k}].max"
+            c.err(key, f"wall is {min(thick):g} m thick, thinner than the kernel support 2h = {support:g} m, so fluid"
+                       f" would feel through it (allowed: at least {need} layers of dx = {dx:g} m)")
+    for k, b in enumerate(s.bodies):
+        thick = min(b.max[d] - b.min[d] for d in range(dim))
+        if thick < support - tol:
+            c.err(f"body[{k}].max", f"body is {thick:g} m thick, thinner than the kernel support 2h = {support:g} m,"
+                                    f" so fluid on both sides would interact through it (allowed: >= {support:g} m)")
+    solids = []
+    for k, w in enumerate(s.walls):
+        solids += [(f"wall[{k}]", bx) for bx in wall_solid_boxes(s, w)]
+    for k, b in enumerate(s.bodies):
+        solids.append((f"body[{k}] ({b.name})", (list(b.min), list(b.max))))
+    for k, f in enumerate(s.fluids):
+        for name, bx in solids:
+            if boundaries.boxes_overlap((f.min, f.max), bx, tol):
+                c.err(f"fluid[{k}]", f"block [{_fmt(f.min)}]..[{_fmt(f.max)}] lies partly inside {name}"
+                                     f" [{_fmt(bx[0])}]..[{_fmt(bx[1])}]")
+        for j in range(k):
+            g = s.fluids[j]
+            if boundaries.boxes_overlap((f.min, f.max), (g.min, g.max), tol):
+                c.err(f"fluid[{k}]", f"overlaps fluid[{j}]")
+    if s.domain.min is not None and s.domain.max is not None:
+        dom = (s.domain.min, s.domain.max)
+        if any(dom[1][d] <= dom[0][d] for d in range(dim)):
+            c.err("domain.max", "must be above domain.min on every axis")
+        for k, f in enumerate(s.fluids):
+            if not boundaries.box_contains(dom, (f.min, f.max), tol):
+                c.err(f"fluid[{k}]", f"block lies outside the domain [{_fmt(dom[0])}]..[{_fmt(dom[1])}]")
+    elif (s.domain.min is None) != (s.domain.max is None):
+        c.err("domain", "give both min and max, or neither")
+    g = s.gravity
+    if s.physics.c0 is None and math.sqrt(sum(x * x for x in g)) == 0 and not any(
+        any(v != 0 for v in f.velocity) for f in s.fluids
+    ) and not s.bodies:
+        c.err("physics.c0", "required when there is no gravity, no initial velocity and no moving body"
+                            " (no speed to derive it from)")
+
+
+def _fmt(v) -> str:
+    return ", ".join(f"{x:g}" for x in v)
+
+
+def _with_derived(c: _Check, s: Scene) -> Scene:
+    import numpy as np
+
+    dim, dx, ph = s.dim, s.dx, s.physics
+    h = ph.h_factor * dx
+    mass = ph.rho0 * dx**dim
+    g = np.array(s.gravity)
+    gnorm = float(np.linalg.norm(g))
+    n_blocks = tuple(len(boundaries.lattice(f.min, f.max, dx)) for f in s.fluids)
+    n_fluid = sum(n_blocks)
+    n_wall = sum(len(boundaries.solid_particles(wall_solid_boxes(s, w), dx)) for w in s.walls)
+    n_body = sum(len(boundaries.lattice(b.min, b.max, dx)) for b in s.bodies)
+    # Tallest water column, measured along gravity.
+    if gnorm > 0:
+        ghat = -g / gnorm
+        H = max(float(np.dot(np.array(f.max) - np.array(f.min), np.abs(ghat))) for f in s.fluids)
+    else:
+        H = 0.0
+    u_grav = math.sqrt(2.0 * gnorm * H)
+    u_init = max(float(np.linalg.norm(f.velocity)) for f in s.fluids)
+    u_body = max([boundaries.law_speed_bound(boundaries.make_law(b.motion), s.end_time) for b in s.bodies] or [0.0])
+    u_max = max(u_grav, u_init, u_body)
+    c0 = ph.c0 if ph.c0 is not None else 10.0 * u_max
+    B = c0 * c0 * ph.rho0 / ph.gamma
+    # Limits (Monaghan 1992; Morris et al. 1997): acoustic h/(c0 + u), force sqrt(h/|a|),
+    # viscous h^2/nu with the artificial viscosity's nu = alpha h c0 / (2 (dim + 2)).
+    cfl = s.time.cfl
+    dt_ac = cfl * h / (c0 + u_max)
+    dt_f = cfl * math.sqrt(h / gnorm) if gnorm > 0 else math.inf
+    av = s.effect("artificial_viscosity")
+    nu = av["alpha"] * h * c0 / (2.0 * (dim + 2)) if av and av["alpha"] > 0 else 0.0
+    dt_v = 0.5 * cfl * h * h / nu if nu > 0 else math.inf
+    dt_lim = min(dt_ac, dt_f, dt_v)
+    if s.time.dt is not None:
+        limit = min(CFL_MAX * h / (c0 + u_max), CFL_MAX * math.sqrt(h / gnorm) if gnorm > 0 else math.inf,
+                    0.5 * CFL_MAX * h * h / nu if nu > 0 else math.inf)
+        if s.time.dt > limit:
+            c.err("time.dt", f"{s.time.dt:g} s is above the stability limit {limit:.4g} s"
+                             f" (acoustic CFL {CFL_MAX} h/(c0 + u_max) with h = {h:g} m, c0 = {c0:g} m/s)"
+                             f" (allowed: (0, {limit:.4g}])")
+    for k, tid in enumerate(s.output.track):
+        if tid > n_fluid:
+            c.err(f"output.track[{k}]", f"id {tid} does not exist (allowed: 1..{n_fluid})")
+    # Domain: given, or the bounding box of all geometry (bodies over their travel) + 4 cells.
+    boxes = [(list(f.min), list(f.max)) for f in s.fluids]
+    for w in s.walls:
+        boxes += wall_solid_boxes(s, w)
+    for b in s.bodies:
+        boxes.append(_body_travel_box(s, b))
+    if s.domain.min is not None:
+        dom = Box(tuple(s.domain.min), tuple(s.domain.max))
+    else:
+        margin = 4 * 2.0 * h
+        lo = [min(bx[0][d] for bx in boxes) - margin for d in range(dim)]
+        hi = [max(bx[1][d] for bx in boxes) + margin for d in range(dim)]
+        # Splashes rise above open tanks: leave half the geometry's height above it.
+        hi[dim - 1] += 0.5 * (hi[dim - 1] - lo[dim - 1])
+        dom = Box(tuple(lo), tuple(hi))
+    for k, gpos in enumerate(s.output.gauges):
+        for d, v in enumerate(gpos):
+            if not dom.min[d] <= v <= dom.max[d]:
+                c.err(f"output.gauges[{k}]", f"position {list(gpos)} lies outside the domain")
+    d = Derived(h=h, radius=2.0 * h, mass=mass, c0=c0, B=B, n_fluid_blocks=n_blocks, n_fluid=n_fluid,
+                n_wall=n_wall, n_body=n_body, u_max=u_max, dt_acoustic=dt_ac, dt_force=dt_f, dt_viscous=dt_v,
+                dt=s.time.dt if s.time.dt is not None else dt_lim, domain=dom)
+    object.__setattr__(s, "derived", d)
+    return s
+
+
+def resolved_dict(s: Scene) -> dict:
+    """The scene with every default filled in, as plain data (for run.json)."""
+    def box(b):
+        return {"min": list(b.min), "max": list(b.max)}
+
+    return {
+        "name": s.name, "description": s.description, "dim": s.dim, "dx": s.dx, "end_time": s.end_time,
+        "domain": box(s.derived.domain),
+        "fluid": [box(f) | {"velocity": list(f.velocity), "pressure": f.pressure} for f in s.fluids],
+        "wall": [box(w) | {"kind": w.kind, "layers": w.layers, "open_top": w.open_top} for w in s.walls],
+        "body": [box(b) | {"name": b.name, "motion": {"law": b.motion.law, "axis": b.motion.axis}
+                           | {k: (list(v) if isinstance(v, tuple) else v) for k, v in b.motion.params}}
+                 for b in s.bodies],
+        "physics": dict(s.physics.__dict__),
+        "time": dict(s.time.__dict__),
+        "output": {"interval": s.output.interval, "track": list(s.output.track),
+                   "gauges": [list(g) for g in s.output.gauges]},
+        "effects": {n: {k: (list(v) if isinstance(v, tuple) else v) for k, v in p} for n, p in s.effects},
+        "derived": s.derived.as_dict(),
+    }
+
+
+def schema_markdown() -> str:
+    """The scene-format reference, generated from the declarations above."""
+    lines = ["| key | type | default | unit | allowed | meaning |", "|---|---|---|---|---|---|"]
+
+    def rows(prefix, params):
+        for p in params:
+            default = "required" if p.default is REQUIRED else ("auto" if p.default is None else repr(p.default))
+            lines.append(f"| `{prefix}{p.key}` | {p.type} | {default} | {p.unit} | {p.allowed()} | {p.doc} |")
+
+    rows("", TOP)
+    for name, params in SECTIONS.items():
+        rows(f"{name}.", params)
+    for name, params in ARRAYS.items():
+        rows(f"[[{name}]] ", params)
+    rows("[body.motion] ", MOTION_COMMON)
+    for law in ("table", "linear", "sine"):
+        rows(f"[body.motion] law={law}{'/smoothstep' if law == 'linear' else ''}: ", MOTION_LAWS[law])
+    for name, params in EFFECTS.items():
+        rows(f"effects.{name}.", params)
+    return "\n".join(lines)
