@@ -5,11 +5,19 @@ built, not allocated and not compiled. The solver unrolls the enabled effects wi
 `ti.static` inside its one neighbour loop (hook `pair_acc`) and its per-particle update
 (hook `body_acc`), so three pairwise effects still cost one traversal.
 
-Hooks (all optional; the solver looks them up by name):
-- `pair_acc(sim, i, j, x_ij, r, grad_W) -> vec`: acceleration of fluid particle i due
-  to neighbour j (fluid or boundary).
-- `body_acc(sim, i) -> vec`: a body force per unit mass on fluid particle i.
+Hooks (all optional; the solver looks them up by name). i is a fluid particle, j any
+neighbour (fluid or boundary: `sim.kind[j]` tells), x_ij = x_i - x_j, gw = grad_i W_ij:
+- `pair_acc(sim, i, j, x_ij, r, gw) -> vec`: acceleration of i due to j.
+- `pair_drho(sim, i, j, x_ij, r, gw) -> scalar`: added to d rho_i/dt (continuity only).
+- `pair_extra(sim, i, j, x_ij, r, gw) -> ti.Vector(n_extra)` with attribute `n_extra`:
+  private sums over the same neighbour loop, handed to `finish_extra(sim, i, sums)`.
+- `body_acc(sim, i) -> vec`: a body force per unit mass on i.
+- `drift_velocity(sim, i) -> vec`: added to v_i where positions are advanced (XSPH).
+- `post_correct(sim, i, dt)`: per-particle update at the end of a step.
 - `viscosity(sim) -> float`: kinematic viscosity for the viscous time-step limit (host).
+- `initialise(sim)`: host set-up once the fields exist.
+Per-particle state comes from `sim.add_particle_field(...)`, scalars that a live window
+may change from `sim.add_live_parameter(name, value)`, both called in `__init__`.
 """
 
 
@@ -45,6 +53,7 @@ class ArtificialViscosity:
     def __init__(self, sim, alpha, beta):
         self.alpha = float(alpha)
         self.beta = float(beta)
+        self.alpha_live = sim.add_live_parameter("artificial_viscosity.alpha", self.alpha)
 
     @ti.func
     def pair_acc(self, sim: ti.template(), i, j, xij, r, gw):
@@ -53,7 +62,7 @@ class ArtificialViscosity:
         if vr < 0.0:
             mu = sim.h * vr / (r * r + 0.01 * sim.h * sim.h)
             rho_bar = 0.5 * (sim.rho[i] + sim.rho[j])
-            pi_ij = (-self.alpha * sim.c0 * mu + self.beta * mu * mu) / rho_bar
+            pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / rho_bar
             out = -sim.m * pi_ij * gw
         return out
 

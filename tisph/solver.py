@@ -32,7 +32,7 @@ SERIAL_BELOW = 60_000  # on CPU, light per-particle loops run serially below thi
 # (a parallel loop costs ~60 us of thread dispatch on a 2-core VM; see tisph bench)
 
 # clock[] slots
-T, DT, T_STOP, DT_NEXT = 0, 1, 2, 3
+T, DT, T_STOP, DT_NEXT, TAU = 0, 1, 2, 3, 4
 # diagnostics slots
 D_KE, D_PE, D_VMAX, D_ERRMAX, D_ERRSUM, D_LEFT, D_RIGHT, D_LOST, D_INSIDE, D_NONFINITE, D_N = range(11)
 
@@ -64,11 +64,6 @@ class Simulation:
         self.has_fixed_dt = scene.time.dt is not None
         self.g = tuple(float(c) for c in scene.gravity)
         self.kernel = make_kernel(scene.physics.kernel, self.dim, self.h)
-        self.effects = effects_mod.build(scene, self)
-        self.pair_effects = tuple(e for e in self.effects if hasattr(e, "pair_acc"))
-        self.body_effects = tuple(e for e in self.effects if hasattr(e, "body_acc"))
-        nus = [e.viscosity(self) for e in self.effects if hasattr(e, "viscosity")]
-        self.nu = sum(nus)
 
         init = self._initial_particles()
         self.nf = int(np.sum(init["kind"] == FLUID))
@@ -85,6 +80,9 @@ class Simulation:
         self.track_idx = [tid - 1 for tid in scene.output.track]
 
         fb = ti.FieldsBuilder()
+        self._fb = fb
+        self.particle_fields = []
+        self._live = {}
         vec = lambda: ti.Vector.field(self.dim, ti.f32)  # noqa: E731
         self.x, self.v, self.a, self.x0, self.v_prev = vec(), vec(), vec(), vec(), vec()
         self.rho, self.p, self.drho, self.rho_prev = (ti.field(ti.f32) for _ in range(4))
@@ -100,7 +98,7 @@ class Simulation:
         self.body_state = ti.field(ti.f32)
         self.diag = ti.field(ti.f32)
         self.probe_x, self.probe_v = vec(), vec()
-        fb.dense(ti.i, 4).place(self.clock)
+        fb.dense(ti.i, 5).place(self.clock)
         fb.dense(ti.i, 2).place(self.maxes)
         fb.dense(ti.i, BATCH).place(self.dt_hist)
         fb.place(self.batch_k)
@@ -110,7 +108,20 @@ class Simulation:
         fb.dense(ti.i, max(1, len(self.track_idx))).place(self.probe_x, self.probe_v)
         self.grid = NeighbourGrid(fb, self.N, self.dim, self.domain_lo, self.domain_hi, self.radius,
                                   self.serial_light)
+        self.particle_fields += [self.x, self.v, self.a, self.x0, self.v_prev, self.rho, self.p, self.drho,
+                                 self.rho_prev, self.kind, self.body_id]
+        self.live = ti.field(ti.f32)
+        fb.dense(ti.i, 1).place(self.live)
+        self._live["body.speed"] = (self.live, 0)
+        self._build_effects()
         self._tree = fb.finalize()
+        self._fb = None
+        self.live[0] = 1.0
+        for f, value in getattr(self, "_pending_live", []):
+            f[None] = value
+        for e in self.effects:
+            if hasattr(e, "initialise"):
+                e.initialise(self)
 
         self.x.from_numpy(init["x"].astype(np.float32))
         self.x0.from_numpy(init["x"].astype(np.float32))
@@ -127,6 +138,61 @@ class Simulation:
         self._start()
 
     # ------------------------------------------------------------------ set-up (host)
+    def _build_effects(self):
+        """Instantiate the scene's effects and sort their hooks (see tisph.effects)."""
+        self.effects = effects_mod.build(self.scene, self)
+        has = lambda hook: tuple(e for e in self.effects if hasattr(e, hook))  # noqa: E731
+        self.fx_pair_acc = has("pair_acc")
+        self.fx_pair_drho = has("pair_drho")
+        self.fx_pair_extra = has("pair_extra")
+        self.fx_body_acc = has("body_acc")
+        self.fx_post_correct = has("post_correct")
+        self.fx_drift = has("drift_velocity")
+        offset = self.dim + 1
+        for e in self.fx_pair_extra:
+            e.extra_offset = offset
+            offset += e.n_extra
+        self.force_slots = offset
+        self.nu = sum(e.viscosity(self) for e in has("viscosity"))
+
+    def add_particle_field(self, dtype=ti.f32, n: int | None = None):
+        """Allocate a per-particle field for an effect (only while the simulation is built)."""
+        if self._fb is None:
+            raise RuntimeError("particle fields can only be added while the Simulation is built")
+        f = ti.field(dtype) if n is None else ti.Vector.field(n, dtype)
+        self._fb.dense(ti.i, self.N).place(f)
+        self.particle_fields.append(f)
+        return f
+
+    def add_live_parameter(self, name: str, value: float):
+        """A scalar that kernels read from a field, so it can change between steps
+        without recompiling (the live window's panel). Returns (field, index)."""
+        if self._fb is None:
+            raise RuntimeError("live parameters can only be added while the Simulation is built")
+        f = ti.field(ti.f32)
+        self._fb.place(f)
+        self._live[name] = (f, None)
+        self._pending_live = getattr(self, "_pending_live", []) + [(f, value)]
+        return f
+
+    def set_live(self, name: str, value: float) -> None:
+        """Change a live parameter, e.g. 'body.speed' (time factor of the motion laws) or
+        'artificial_viscosity.alpha'."""
+        if name not in self._live:
+            raise KeyError(f"no live parameter {name!r} (have: {', '.join(sorted(self._live))})")
+        f, idx = self._live[name]
+        if idx is None:
+            f[None] = float(value)
+        else:
+            f[idx] = float(value)
+
+    def get_live(self, name: str) -> float:
+        f, idx = self._live[name]
+        return float(f[None] if idx is None else f[idx])
+
+    def live_parameters(self) -> list[str]:
+        return sorted(self._live)
+
     def _initial_particles(self) -> dict:
         s, dx, dim = self.scene, self.scene.dx, self.scene.dim
         xs, vs, kinds, bodies, rhos, ps = [], [], [], [], [], []
@@ -198,12 +264,14 @@ class Simulation:
         return self.rho0 * ti.pow(ti.max(p / self.B + 1.0, 1e-6), 1.0 / self.gamma)
 
     @ti.func
-    def _eval_bodies(self, t):
+    def _eval_bodies(self, tau):
+        """Body states at law time tau; the laws run at `live[0]` times real speed."""
+        speed = self.live[0]
         for b in ti.static(range(self.n_bodies)):
-            pos, vel, acc = self.laws[b].ti_evaluate(t)
+            pos, vel, acc = self.laws[b].ti_evaluate(tau)
             self.body_state[b, 0] = pos
-            self.body_state[b, 1] = vel
-            self.body_state[b, 2] = acc
+            self.body_state[b, 1] = vel * speed
+            self.body_state[b, 2] = acc * speed * speed
 
     @ti.func
     def _place_body_particle(self, i):
@@ -213,6 +281,14 @@ class Simulation:
                 e = ti.Vector.unit(self.dim, self.body_axis[k], ti.f32)
                 self.x[i] = self.x0[i] + self.body_state[k, 0] * e
                 self.v[i] = self.body_state[k, 1] * e
+
+    @ti.func
+    def _drift_velocity(self, i):
+        """Velocity that moves particle i: v plus the corrections of drift effects (XSPH)."""
+        u = self.v[i]
+        for e in ti.static(self.fx_drift):
+            u += e.drift_velocity(self, i)
+        return u
 
     @ti.func
     def _body_acc_vec(self, i):
@@ -240,11 +316,11 @@ class Simulation:
             k = self.batch_k[None]
             self.dt_hist[k] = dt
             self.batch_k[None] = k + 1
-            self._eval_bodies(t + 0.5 * dt)
+            self._eval_bodies(self.clock[TAU] + 0.5 * dt * self.live[0])
         ti.loop_config(serialize=self.serial_light)
         for i in range(self.nf):
             dt = self.clock[DT]
-            self.x[i] += 0.5 * dt * self.v[i]
+            self.x[i] += 0.5 * dt * self._drift_velocity(i)
             self.v_prev[i] = self.v[i]
             self.v[i] += 0.5 * dt * self.a[i]
             if ti.static(self.density_form == "continuity"):
@@ -328,25 +404,36 @@ class Simulation:
                 # eq. (13): sum_j m_j (p_i + p_j)/(rho_i rho_j) grad W_ij
                 coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
             acc = -self.m * coef * gw
-            for e in ti.static(self.pair_effects):
+            for e in ti.static(self.fx_pair_acc):
                 acc += e.pair_acc(self, i, j, xij, r, gw)
             for d in ti.static(range(self.dim)):
                 ret[d] += acc[d]
             if ti.static(self.density_form == "continuity"):
                 # eq. (10): d rho_i/dt = sum_j m_j v_ij . grad_i W_ij
                 ret[self.dim] += self.m * (self.v[i] - self.v[j]).dot(gw)
+            for e in ti.static(self.fx_pair_drho):
+                ret[self.dim] += e.pair_drho(self, i, j, xij, r, gw)
+            for e in ti.static(self.fx_pair_extra):
+                ex = e.pair_extra(self, i, j, xij, r, gw)
+                for q in ti.static(range(e.n_extra)):
+                    ret[e.extra_offset + q] += ex[q]
 
     @ti.kernel
     def _compute_forces(self):
         """Acceleration (momentum eq. 13/14 + enabled effects) and continuity rate (10)."""
         for i in range(self.nf):
-            acc = ti.Vector.zero(ti.f32, self.dim + 1)
+            acc = ti.Vector.zero(ti.f32, self.force_slots)
             self.grid.for_each_neighbour(i, self.x, self.radius, self._force_task, acc)
             a = ti.Vector.zero(ti.f32, self.dim)
             for d in ti.static(range(self.dim)):
                 a[d] = acc[d]
-            for e in ti.static(self.body_effects):
+            for e in ti.static(self.fx_body_acc):
                 a += e.body_acc(self, i)
+            for e in ti.static(self.fx_pair_extra):
+                ex = ti.Vector.zero(ti.f32, e.n_extra)
+                for q in ti.static(range(e.n_extra)):
+                    ex[q] = acc[e.extra_offset + q]
+                e.finish_extra(self, i, ex)
             self.a[i] = a
             self.drho[i] = acc[self.dim]
             ti.atomic_max(self.maxes[0], self.v[i].norm())
@@ -371,18 +458,21 @@ class Simulation:
         """Kick and second half drift of fluid; t += dt; next dt; bodies to t + dt."""
         for _ in range(1):
             self.clock[T] += self.clock[DT]
+            self.clock[TAU] += self.clock[DT] * self.live[0]
             self.clock[DT_NEXT] = self._next_dt()
             self.maxes[0] = 0.0
             self.maxes[1] = 0.0
-            self._eval_bodies(self.clock[T])
+            self._eval_bodies(self.clock[TAU])
         ti.loop_config(serialize=self.serial_light)
         for i in range(self.nf):
             dt = self.clock[DT]
             self.v[i] = self.v_prev[i] + dt * self.a[i]
-            self.x[i] += 0.5 * dt * self.v[i]
+            self.x[i] += 0.5 * dt * self._drift_velocity(i)
             if ti.static(self.density_form == "continuity"):
                 self.rho[i] = self.rho_prev[i] + dt * self.drho[i]
                 self.p[i] = self.eos(self.rho[i])
+            for e in ti.static(self.fx_post_correct):
+                e.post_correct(self, i, dt)
             for _pass in ti.static(range(2)):
                 self._keep_out_of_solids(i)
         ti.loop_config(serialize=self.serial_light)
@@ -439,7 +529,7 @@ class Simulation:
     @ti.kernel
     def _end_step_bodies(self):
         for _ in range(1):
-            self._eval_bodies(self.clock[T])
+            self._eval_bodies(self.clock[TAU])
         for i in range(self.nbody0, self.N):
             self._place_body_particle(i)
 
@@ -611,7 +701,7 @@ class Simulation:
             "boundary_corrections": int(self.guard[0]),
         }
         if self.n_bodies:
-            out["gate_opening"] = float(self.laws[0].evaluate(self.t)[0])
+            out["gate_opening"] = float(self.laws[0].evaluate(float(self.clock[TAU]))[0])
             out["n_left"] = int(d[D_LEFT])
             out["n_right"] = int(d[D_RIGHT])
         for k in range(len(self.gauges)):
