@@ -12,9 +12,11 @@ import time
 from pathlib import Path
 
 from . import runtime
+from .guard import Guard
 from .scene import SceneError, builtin_scenes, load_scene, schema_markdown
 
 EXIT_USAGE = 2
+EXIT_UNSTABLE = 3  # the guard stopped a run that blew up
 
 
 class UsageError(Exception):
@@ -107,31 +109,66 @@ def cmd_run(args) -> int:
         print(f"tisph: arch {arch} (asked for {args.arch})", file=sys.stderr)
     from .solver import Simulation
 
-    sim = Simulation(s)
+    resume = _load_resume(args.resume) if args.resume else None
+    sim = Simulation(s, deterministic=args.deterministic)
+    if resume is not None:
+        try:
+            sim.restore(resume)
+        except ValueError as e:
+            raise UsageError(f"--resume {args.resume}: {e}") from None
     sim.warmup()
     compile_s = time.perf_counter() - t_compile
-    writer = RunWriter(out, sim, snapshot_every=args.snapshots)
+    writer = RunWriter(out, sim, snapshot_every=args.snapshots,
+                       meta={"resumed_from": str(args.resume)} if args.resume else None)
+    guard = None if args.no_guard else Guard(s)
     prog = Progress(until, quiet=quiet)
-    status = "finished"
+    status, failure, last_good = "finished", None, None
     t0 = time.perf_counter()
+    steps0 = sim.steps
 
     def on_output(sm):
-        writer.write(sm)
+        nonlocal failure, last_good
+        d = writer.write(sm)
         prog.update(sm.t, sm.steps)
+        if guard is not None:
+            reason = guard.check(d)
+            if reason:
+                failure = f"t = {sm.t:.6g} s, step {sm.steps}: {reason} {guard.culprit(sm, reason)}".rstrip()
+            else:
+                last_good = sm.snapshot_arrays()
 
     try:
-        sim.run(until=until, on_output=on_output)
+        sim.run(until=until, on_output=on_output, should_stop=lambda sm: failure is not None, emit_start=True)
     except KeyboardInterrupt:
         status = "interrupted"
     wall = time.perf_counter() - t0
     prog.close()
-    pps = sim.nf * sim.steps / wall if wall > 0 else 0.0
-    summary = {"simulated_time": sim.t, "steps": sim.steps, "wall_seconds": wall, "compile_seconds": compile_s,
+    steps = sim.steps - steps0
+    pps = sim.nf * steps / wall if wall > 0 else 0.0
+    summary = {"simulated_time": sim.t, "steps": steps, "wall_seconds": wall, "compile_seconds": compile_s,
                "fluid_particles": sim.nf, "particles": sim.N, "particle_steps_per_second": pps}
+    if failure is not None:
+        status = "failed"
+        summary["failure"] = failure
+        saved = writer.snapshot(sim, "last_good.npz", last_good) if last_good is not None else None
+        summary["last_good_snapshot"] = str(saved) if saved else None
+        writer.finish(status, summary)
+        where = f"; last good state (t = {float(last_good['t']):.6g} s) in {saved}" if saved else ""
+        print(f"tisph: error: run stopped at {failure}{where}", file=sys.stderr)
+        return EXIT_UNSTABLE
     writer.finish(status, summary)
-    print(f"tisph: {status}: simulated {sim.t:.4g} s in {sim.steps} steps, wall {wall:.2f} s"
+    print(f"tisph: {status}: simulated {sim.t:.4g} s in {steps} steps, wall {wall:.2f} s"
           f" (+ {compile_s:.2f} s compile), {pps / 1e6:.3g} M fluid particle-steps/s -> {out}")
     return 130 if status == "interrupted" else 0
+
+
+def _load_resume(path: Path):
+    import numpy as np
+
+    try:
+        return dict(np.load(path))
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--resume {path}: cannot read snapshot ({e})") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -150,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--arch", choices=runtime.ARCH_CHOICES, default="cpu", help="Taichi backend (default cpu)")
     sp.add_argument("--snapshots", type=_positive_float, default=None, metavar="DT",
                     help="write snapshots/NNNNNN.npz every DT seconds of simulated time")
+    sp.add_argument("--resume", type=Path, default=None, metavar="SNAPSHOT",
+                    help="continue from a snapshot .npz of the same scene (written with --snapshots)")
+    sp.add_argument("--deterministic", action="store_true",
+                    help="bitwise-repeatable run on the CPU (serial counting sort)")
+    sp.add_argument("--no-guard", action="store_true", help="do not stop a run that violates the invariants")
     sp.add_argument("--quiet", action="store_true", help="no progress output")
     sp.set_defaults(func=cmd_run)
 

@@ -26,7 +26,8 @@ class NeighbourGrid:
     of bounds); the solver reports them as lost.
     """
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, dim: int, lo, hi, cell: float, serial_light: bool):
+    def __init__(self, fb: ti.FieldsBuilder, n: int, dim: int, lo, hi, cell: float, serial_light: bool,
+                 serial_count: bool = False):
         self.dim = dim
         self.n = n
         self.cell = float(cell)
@@ -35,6 +36,7 @@ class NeighbourGrid:
         self.n_cells = int(np.prod(self.res))
         self.n_blocks = (self.n_cells + SCAN_BLOCK - 1) // SCAN_BLOCK
         self.serial_light = serial_light
+        self.serial_count = serial_light or serial_count  # fixes the order within cells
         self.cell_count = ti.field(ti.i32)
         self.cell_start = ti.field(ti.i32)
         self.block_sum = ti.field(ti.i32)
@@ -77,7 +79,7 @@ class NeighbourGrid:
         ti.loop_config(serialize=self.serial_light)
         for c in range(self.n_cells):
             self.cell_count[c] = 0
-        ti.loop_config(serialize=self.serial_light)
+        ti.loop_config(serialize=self.serial_count)
         for i in range(self.n):
             c = self.linear(self.cell_coord(x[i]))
             self.cell_of[i] = c
@@ -106,17 +108,33 @@ class NeighbourGrid:
 
     @ti.func
     def for_each_neighbour(self, i, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template()):
-        """Call task(i, j, x_ij, r, ret) for every particle j (i included) with r < radius."""
+        """Call task(i, j, x_ij, r, ret) for every particle j (i included) with r < radius.
+
+        Cells along the last axis are consecutive in the sorted order, so each row of three
+        neighbouring cells is one contiguous range of `sorted_ids`: 3^(dim-1) ranges."""
         xi = x[i]
         ci = self.cell_coord(xi)
-        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
-            c = ci + off
-            if self.in_grid(c):
-                lin = self.linear(c)
-                start = self.cell_start[lin]
-                for k in range(start, start + self.cell_count[lin]):
+        last = ti.static(self.dim - 1)
+        lo_last = ti.max(ci[last] - 1, 0)
+        n_last = ti.min(ci[last] + 1, self.res[last] - 1) - lo_last
+        for off in ti.grouped(ti.ndrange(*([(-1, 2)] * ti.static(max(1, self.dim - 1))))):
+            c = ci
+            inside = True
+            if ti.static(self.dim == 1):
+                inside = off[0] == 0
+            else:
+                for d in ti.static(range(self.dim - 1)):
+                    c[d] = ci[d] + off[d]
+                    if c[d] < 0 or c[d] >= self.res[d]:
+                        inside = False
+            if inside:
+                c[last] = lo_last
+                first = self.linear(c)
+                start = self.cell_start[first]
+                end = self.cell_start[first + n_last] + self.cell_count[first + n_last]
+                for k in range(start, end):
                     j = self.sorted_ids[k]
                     xij = xi - x[j]
-                    r = xij.norm()
-                    if r < radius:
-                        task(i, j, xij, r, ret)
+                    r2 = xij.dot(xij)
+                    if r2 < radius * radius:
+                        task(i, j, xij, ti.sqrt(r2), ret)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 SERIES_FIRST = ["t", "dt", "gate_opening", "kinetic_energy", "potential_energy", "mechanical_energy",
-                "max_speed", "max_density_error", "mean_density_error", "n_left", "n_right"]
+                "max_speed", "max_density_error", "mean_density_error", "max_compression", "n_left", "n_right"]
 SERIES_LAST = ["lost", "inside_solid", "nonfinite", "boundary_corrections"]
 
 
@@ -98,8 +98,8 @@ class RunWriter:
                 self.next_snapshot += self.snapshot_every
         return d
 
-    def snapshot(self, sim, name: str | None = None) -> Path:
-        st = sim.state()
+    def snapshot(self, sim, name: str | None = None, arrays: dict | None = None) -> Path:
+        st = arrays if arrays is not None else sim.snapshot_arrays()
         path = self.out / "snapshots" / (name or f"{self.n_snap:06d}.npz")
         path.parent.mkdir(exist_ok=True)
         np.savez_compressed(path, **st)

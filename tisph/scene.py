@@ -126,6 +126,7 @@ PHYSICS = [
       doc="momentum: rho_squared = eq. (14) p_i/rho_i^2 + p_j/rho_j^2; rho_product = eq. (13)",
       choices=MOMENTUM_FORMS),
     P("kernel", "str", "cubic_spline", doc="smoothing kernel, eq. (9)", choices=("cubic_spline",)),
+    P("tension", "str", "keep", doc="negative EOS pressure: keep, or clip to 0 (no tension)", choices=("keep", "clip")),
 ]
 TIME = [
     P("cfl", "float", 0.25, "", "time-step factor on the acoustic, force and viscous limits",
@@ -197,6 +198,7 @@ class Physics:
     density: str
     momentum: str
     kernel: str
+    tension: str
 
 
 @dataclass(frozen=True)

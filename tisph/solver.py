@@ -34,7 +34,7 @@ SERIAL_BELOW = 60_000  # on CPU, light per-particle loops run serially below thi
 # clock[] slots
 T, DT, T_STOP, DT_NEXT, TAU = 0, 1, 2, 3, 4
 # diagnostics slots
-D_KE, D_PE, D_VMAX, D_ERRMAX, D_ERRSUM, D_LEFT, D_RIGHT, D_LOST, D_INSIDE, D_NONFINITE, D_N = range(11)
+D_KE, D_PE, D_VMAX, D_ERRMAX, D_ERRSUM, D_LEFT, D_RIGHT, D_LOST, D_INSIDE, D_NONFINITE, D_COMP, D_N = range(12)
 
 
 @ti.data_oriented
@@ -42,9 +42,13 @@ class Simulation:
     """A scene's particles and its specialised WCSPH step.
 
     >>> sim = Simulation(load_scene("gate")); sim.run(until=0.5); sim.state()["x"]
+
+    `deterministic=True` makes runs bitwise repeatable on the CPU (a run continued from a
+    snapshot equals the uninterrupted run); it is implied for CPU runs below SERIAL_BELOW
+    particles, where the counting sort runs serially anyway.
     """
 
-    def __init__(self, scene, arch: str | None = None):
+    def __init__(self, scene, arch: str | None = None, deterministic: bool = False):
         self.arch = runtime.ensure(arch or "cpu")
         self.scene = scene
         d = scene.derived
@@ -59,6 +63,7 @@ class Simulation:
         self.gamma = scene.physics.gamma
         self.density_form = scene.physics.density
         self.momentum_form = scene.physics.momentum
+        self.clip_tension = scene.physics.tension == "clip"
         self.cfl = scene.time.cfl
         self.fixed_dt = scene.time.dt
         self.has_fixed_dt = scene.time.dt is not None
@@ -106,10 +111,14 @@ class Simulation:
         fb.dense(ti.ij, (max(1, self.n_bodies), 3)).place(self.body_state)
         fb.dense(ti.i, D_N + max(1, len(self.gauges))).place(self.diag)
         fb.dense(ti.i, max(1, len(self.track_idx))).place(self.probe_x, self.probe_v)
+        # Bitwise-repeatable runs need the within-cell order of the counting sort fixed:
+        # a serial count does that (it is serial anyway for small CPU runs).
+        self.deterministic = bool(deterministic) or self.serial_light
         self.grid = NeighbourGrid(fb, self.N, self.dim, self.domain_lo, self.domain_hi, self.radius,
-                                  self.serial_light)
+                                  self.serial_light, serial_count=self.deterministic)
         self.particle_fields += [self.x, self.v, self.a, self.x0, self.v_prev, self.rho, self.p, self.drho,
                                  self.rho_prev, self.kind, self.body_id]
+        self._core_fields = list(self.particle_fields)
         self.live = ti.field(ti.f32)
         fb.dense(ti.i, 1).place(self.live)
         self._live["body.speed"] = (self.live, 0)
@@ -256,8 +265,12 @@ class Simulation:
     # ------------------------------------------------------------------ physics (device)
     @ti.func
     def eos(self, rho):
-        """Tait/Cole EOS p = B ((rho/rho0)^gamma - 1), B = c0^2 rho0 / gamma (Monaghan 1994)."""
-        return self.B * (ti.pow(rho / self.rho0, self.gamma) - 1.0)
+        """Tait/Cole EOS p = B ((rho/rho0)^gamma - 1), B = c0^2 rho0 / gamma (Monaghan 1994);
+        with physics.tension = "clip", p >= 0 (free-surface water bears no tension)."""
+        p = self.B * (ti.pow(rho / self.rho0, self.gamma) - 1.0)
+        if ti.static(self.clip_tension):
+            p = ti.max(p, 0.0)
+        return p
 
     @ti.func
     def eos_inverse(self, p):
@@ -552,22 +565,63 @@ class Simulation:
     # ------------------------------------------------------------------ driving (host)
     def warmup(self):
         """Compile every kernel of the step and of the outputs without changing the state:
-        a step clipped to t_stop = t has dt = 0."""
-        self.clock[T] = float(self.t)
-        self.clock[T_STOP] = float(self.t)
+        a step clipped to t_stop = t has dt = 0; the step's stored rates are put back."""
+        keep = self._step_state()
+        self.clock[T_STOP] = float(self.clock[T])
         self.batch_k[None] = 0
         self._step()
         self.diagnostics()
         self.probes()
+        self._restore_step_state(keep)
         ti.sync()
+
+    def _step_state(self) -> dict:
+        return {"a": self.a.to_numpy(), "drho": self.drho.to_numpy(), "clock": self.clock.to_numpy()}
+
+    def _restore_step_state(self, st: dict) -> None:
+        self.a.from_numpy(st["a"])
+        self.drho.from_numpy(st["drho"])
+        self.clock.from_numpy(st["clock"])
+
+    # ------------------------------------------------------------------ snapshots and restart
+    def snapshot_arrays(self) -> dict:
+        """Everything needed to continue the run exactly: `state()` plus the stored rates,
+        the device clock, the guard counter and the effects' particle fields."""
+        out = self.state()
+        out.update(self._step_state())
+        out["t_host"] = np.float64(self.t)
+        out["steps"] = np.int64(self.steps)
+        out["guard"] = self.guard.to_numpy()
+        for k, f in enumerate(self.particle_fields[len(self._core_fields):]):
+            out[f"effect_{k}"] = f.to_numpy()
+        return out
+
+    def restore(self, z) -> None:
+        """Continue from a snapshot written by `snapshot_arrays` (an npz mapping)."""
+        kind = self.kind.to_numpy()
+        if "clock" not in z:
+            raise ValueError("not a restart snapshot (no 'clock' array): written by an older tisph?")
+        if len(z["kind"]) != self.N or not np.array_equal(z["kind"], kind):
+            raise ValueError(f"snapshot has {len(z['kind'])} particles of other kinds than the scene's {self.N}")
+        self.x.from_numpy(z["x"])
+        self.v.from_numpy(z["v"])
+        self.rho.from_numpy(z["rho"])
+        self.p.from_numpy(z["p"])
+        self._restore_step_state(z)
+        self.guard.from_numpy(z["guard"])
+        for k, f in enumerate(self.particle_fields[len(self._core_fields):]):
+            f.from_numpy(z[f"effect_{k}"])
+        self.t = float(z["t_host"])
+        self.steps = int(z["steps"])
 
     def advance_to(self, t_stop: float) -> int:
         """Advance to exactly t_stop (the last step is clipped); return the steps taken."""
         taken = 0
         self.clock[T_STOP] = float(t_stop)
         dt_est = float(self.clock[DT_NEXT])
+        # The device keeps its own float32 clock between output times (the host never
+        # rewrites it mid-interval), so a run continued from a snapshot repeats exactly.
         while t_stop - self.t > 1e-3 * dt_est:
-            self.clock[T] = float(self.t)
             n = int(min(BATCH, max(1, math.ceil((t_stop - self.t) / max(dt_est, 1e-12)))))
             self.batch_k[None] = 0
             for _ in range(n):
@@ -586,13 +640,17 @@ class Simulation:
         self.steps += taken
         return taken
 
-    def run(self, until: float | None = None, every: float | None = None, on_output=None, should_stop=None):
-        """Advance to `until` (default: the scene's end time), calling on_output(self) at
-        t = 0 and every `every` seconds (default: the scene's output interval)."""
+    def run(self, until: float | None = None, every: float | None = None, on_output=None, should_stop=None,
+            emit_start: bool | None = None):
+        """Advance to `until` (default: the scene's end time), calling on_output(self) at the
+        start (by default only before the first step) and every `every` seconds (default:
+        the scene's output interval); stop early when should_stop(self) is true."""
         until = self.scene.end_time if until is None else float(until)
         every = self.scene.output.interval if every is None else float(every)
-        if on_output is not None and self.steps == 0:
+        if on_output is not None and (self.steps == 0 if emit_start is None else emit_start):
             on_output(self)
+            if should_stop is not None and should_stop(self):
+                return self
         k = int(math.floor(self.t / every + 1e-9)) + 1
         while self.t < until - 1e-12:
             target = min(until, k * every)
@@ -624,6 +682,7 @@ class Simulation:
             ti.atomic_max(self.diag[D_VMAX], ti.sqrt(v2))
             err = ti.abs(self.rho[i] / self.rho0 - 1.0)
             ti.atomic_max(self.diag[D_ERRMAX], err)
+            ti.atomic_max(self.diag[D_COMP], self.rho[i] / self.rho0 - 1.0)
             self.diag[D_ERRSUM] += err
             finite = True
             for d in ti.static(range(self.dim)):
@@ -695,6 +754,7 @@ class Simulation:
             "max_speed": d[D_VMAX],
             "max_density_error": d[D_ERRMAX],
             "mean_density_error": d[D_ERRSUM] / max(1, self.nf),
+            "max_compression": d[D_COMP],
             "lost": int(d[D_LOST]),
             "inside_solid": int(d[D_INSIDE]),
             "nonfinite": int(d[D_NONFINITE]),
