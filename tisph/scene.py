@@ -21,7 +21,7 @@ from . import boundaries
 REQUIRED = object()
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 SCENES_DIR = ASSETS / "scenes"
-CFL_MAX = 0.5
+CFL_MAX = 0.25  # measured: cfl 0.3 with a stiff EOS (c0 = 40 sqrt(gH)) created 20% energy, 0.4 blew up
 DENSITY_FORMS = ("continuity", "summation", "shepard")
 MOMENTUM_FORMS = ("rho_squared", "rho_product")
 

@@ -79,6 +79,11 @@ class Simulation:
         self.body_axis = [("xyz").index(b.motion.axis) for b in scene.bodies]
         self.serial_light = runtime.is_cpu() and self.N < SERIAL_BELOW
         self._solid_boxes = self._fixed_solid_boxes()
+        t = [w.layers * self.dx for w in scene.walls]
+        self._tanks = [(tuple(w.min), tuple(w.max), tuple(c - tk for c in w.min),
+                        tuple(c + tk for c in w.max), bool(w.open_top))
+                       for w, tk in zip(scene.walls, t) if w.kind == "tank"]
+        self._blocks = [(tuple(w.min), tuple(w.max)) for w in scene.walls if w.kind == "box"]
         self.domain_lo = list(d.domain.min)
         self.domain_hi = list(d.domain.max)
         self.gauges = list(scene.output.gauges)
@@ -407,8 +412,6 @@ class Simulation:
         if j != i:
             gw = self.kernel.grad_W(xij, r)
             pi = self.p[i]
-            if self.kind[j] != FLUID:
-                pi = ti.max(pi, 0.0)  # against a wall, fluid tension must not pull it in
             coef = 0.0
             if ti.static(self.momentum_form == "rho_squared"):
                 # eq. (14): sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij, sigma = -p I
@@ -525,12 +528,41 @@ class Simulation:
             ti.atomic_add(self.guard[0], 1)
 
     @ti.func
+    def _keep_in_tank(self, i, lo, hi, outer_lo, outer_hi, open_top: ti.template()):
+        """A centre inside a tank's walls goes back into the tank's interior [lo, hi]
+        (coordinates clamped; the velocity into the wall removed); counted."""
+        xi = self.x[i]
+        in_outer = True
+        in_inner = True
+        for d in ti.static(range(self.dim)):
+            top = ti.static(open_top and d == self.dim - 1)
+            if not (outer_lo[d] < xi[d] and (top or xi[d] < outer_hi[d])):
+                in_outer = False
+            if not (lo[d] <= xi[d] and (top or xi[d] <= hi[d])):
+                in_inner = False
+        if in_outer and not in_inner:
+            eps = 1e-4 * self.dx
+            for d in ti.static(range(self.dim)):
+                if xi[d] < lo[d]:
+                    self.x[i][d] = lo[d] + eps
+                    self.v[i][d] = ti.max(self.v[i][d], 0.0)
+                if ti.static(not (open_top and d == self.dim - 1)):
+                    if xi[d] > hi[d]:
+                        self.x[i][d] = hi[d] - eps
+                        self.v[i][d] = ti.min(self.v[i][d], 0.0)
+            ti.atomic_add(self.guard[0], 1)
+
+    @ti.func
     def _keep_out_of_solids(self, i):
         """Last-resort non-penetration guard (the Adami pressure keeps fluid out; in violent
         impacts a centre can still cross a wall surface by a fraction of dx). Counted in the
         `boundary_corrections` output so that its use is visible."""
-        for k in ti.static(range(len(self._solid_boxes))):
-            lo, hi = self._solid_boxes[k]
+        for k in ti.static(range(len(self._tanks))):
+            lo, hi, olo, ohi, open_top = self._tanks[k]
+            self._keep_in_tank(i, ti.Vector(lo, dt=ti.f32), ti.Vector(hi, dt=ti.f32), ti.Vector(olo, dt=ti.f32),
+                               ti.Vector(ohi, dt=ti.f32), open_top)
+        for k in ti.static(range(len(self._blocks))):
+            lo, hi = self._blocks[k]
             self._push_out_of_box(i, ti.Vector(lo, dt=ti.f32), ti.Vector(hi, dt=ti.f32),
                                   ti.Vector.zero(ti.f32, self.dim))
         for b in ti.static(range(self.n_bodies)):
@@ -615,28 +647,25 @@ class Simulation:
         self.steps = int(z["steps"])
 
     def advance_to(self, t_stop: float) -> int:
-        """Advance to exactly t_stop (the last step is clipped); return the steps taken."""
+        """Advance to exactly t_stop (the last steps are clipped); return the steps taken."""
         taken = 0
         self.clock[T_STOP] = float(t_stop)
-        dt_est = float(self.clock[DT_NEXT])
+        clock = self.clock.to_numpy()
         # The device keeps its own float32 clock between output times (the host never
         # rewrites it mid-interval), so a run continued from a snapshot repeats exactly.
-        while t_stop - self.t > 1e-3 * dt_est:
-            n = int(min(BATCH, max(1, math.ceil((t_stop - self.t) / max(dt_est, 1e-12)))))
+        # Done is decided as on the device: t_stop - t <= 1e-3 dt.
+        while t_stop - float(clock[T]) > 1e-3 * float(clock[DT_NEXT]):
+            dt_est = max(float(clock[DT_NEXT]), 1e-12)
+            n = int(min(BATCH, max(1, math.ceil((t_stop - float(clock[T])) / dt_est))))
             self.batch_k[None] = 0
             for _ in range(n):
                 self._step()
-            dts = self.dt_hist.to_numpy()[:n].astype(np.float64)
-            done = dts <= 0.0
-            self.t += float(dts.sum())
-            taken += int(np.count_nonzero(~done))
-            if np.any(done):
-                break
-            dt_est = float(dts[-1])
-        # The device clock is float32: snap to t_stop within its resolution.
-        if abs(t_stop - self.t) <= 1e-3 * max(dt_est, 1e-12) + 4e-7 * max(1.0, abs(t_stop)):
-            self.t = float(t_stop)
-        self.clock[T] = float(self.t)
+            dts = self.dt_hist.to_numpy()[:n]
+            taken += int(np.count_nonzero(dts > 0.0))
+            self.t += float(dts.astype(np.float64).sum())
+            clock = self.clock.to_numpy()
+        self.t = float(t_stop)
+        self.clock[T] = float(t_stop)
         self.steps += taken
         return taken
 

@@ -1,0 +1,84 @@
+"""The stability suite's hard cases: small 2D (and one 3D) scenes built as dicts, each
+with the invariants it must keep at every output interval. Shared by tests/test_hard_cases.py
+(the default, fast part) and the slow marked cases."""
+
+import copy
+import math
+
+import numpy as np
+
+G = 9.81
+
+
+def tank_scene(dx=0.04, column=(0.6, 0.6), tank=(1.6, 1.0), end=1.0, alpha=0.02, gate=None, **extra):
+    """A water column in the bottom-left corner of an open tank, optionally behind a gate."""
+    s = {
+        "dim": 2, "dx": dx, "end_time": end,
+        "fluid": [{"min": [0.0, 0.0], "max": list(column)}],
+        "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": list(tank)}],
+        "effects": {"gravity": {"g": [0.0, -G]}},
+        "output": {"interval": 0.05},
+    }
+    if alpha is not None:
+        s["effects"]["artificial_viscosity"] = {"alpha": alpha}
+    if gate is not None:
+        x0 = column[0]
+        s["body"] = [{"name": "gate", "min": [x0, 0.0], "max": [x0 + 3 * dx, tank[1]], "motion": gate}]
+    for k, v in extra.items():
+        node = s
+        parts = k.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    return s
+
+
+def u_ref(scene) -> float:
+    """sqrt(2 g H) of the tallest column, or the largest initial speed."""
+    H = max(f["max"][-1] - f["min"][-1] for f in scene["fluid"])
+    g = math.sqrt(sum(c * c for c in scene.get("effects", {}).get("gravity", {}).get("g", [0.0])))
+    v0 = max(float(np.linalg.norm(f.get("velocity", [0.0]))) for f in scene["fluid"])
+    return max(math.sqrt(2 * g * H), v0)
+
+
+def run_case(scene: dict, until=None):
+    """Run a scene dict; return (sim, rows of diagnostics at every output interval)."""
+    import tisph
+    from tisph.scene import from_dict
+
+    s = from_dict(copy.deepcopy(scene), "<hard case>")
+    sim = tisph.Simulation(s)
+    rows = []
+    sim.run(until=until, on_output=lambda sm: rows.append(sm.diagnostics()))
+    return sim, rows
+
+
+def check_invariants(rows, *, max_density_error, max_speed, energy_slack=None, n_fluid):
+    """The suite's invariants, checked at every output row:
+    finite; none lost; none inside a wall or body; no particle missing from the counts;
+    max |rho/rho0 - 1| <= max_density_error; max speed <= max_speed; and, if energy_slack
+    is given, mechanical energy <= its initial value + energy_slack (J/m)."""
+    e0 = rows[0]["mechanical_energy"]
+    for d in rows:
+        where = f"t = {d['t']:.3f}"
+        assert d["nonfinite"] == 0, where
+        assert d["lost"] == 0, where
+        assert d["inside_solid"] == 0, where
+        assert d["max_density_error"] <= max_density_error, (where, d["max_density_error"])
+        assert d["max_speed"] <= max_speed, (where, d["max_speed"])
+        if energy_slack is not None:
+            assert d["mechanical_energy"] <= e0 + energy_slack, (where, d["mechanical_energy"], e0)
+        if "n_left" in d:
+            assert d["n_left"] + d["n_right"] <= n_fluid
+
+
+def summary(rows) -> dict:
+    e0 = rows[0]["mechanical_energy"]
+    return {
+        "max_density_error": max(d["max_density_error"] for d in rows),
+        "max_compression": max(d["max_compression"] for d in rows),
+        "max_speed": max(d["max_speed"] for d in rows),
+        "energy_rise": max(d["mechanical_energy"] for d in rows) - e0,
+        "e0": e0,
+        "corrections": rows[-1]["boundary_corrections"],
+    }
