@@ -15,7 +15,8 @@ sys.path.insert(0, str(ROOT))
 def taichi_runtime():
     import tisph
 
-    arch = tisph.init(os.environ.get("TISPH_TEST_ARCH", "cpu"))
+    # The kernel profiler names the kernels a step launches (tests/test_effects.py).
+    arch = tisph.init(os.environ.get("TISPH_TEST_ARCH", "cpu"), kernel_profiler=True)
     yield arch
 
 

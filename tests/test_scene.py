@@ -147,5 +147,5 @@ def test_no_traceback_from_the_console(tmp_path):
 def test_schema_lists_every_section(capsys):
     assert cli.main(["schema"]) == 0
     out = capsys.readouterr().out
-    for key in ("`dx`", "`physics.density`", "`[[wall]] layers`", "`effects.gravity.g`", "`output.gauges`"):
+    for key in ("`dx`", "`physics.density`", "`[[wall]] layers`", "`effects.gravity kind=uniform: g`", "`effects.energy.kind`", "`output.gauges`"):
         assert key in out

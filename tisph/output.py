@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 SERIES_FIRST = ["t", "dt", "gate_opening", "kinetic_energy", "potential_energy", "mechanical_energy",
+                "internal_energy", "total_energy",
                 "max_speed", "max_density_error", "mean_density_error", "n_left", "n_right"]
 SERIES_LAST = ["lost", "inside_solid", "nonfinite", "boundary_corrections"]
 

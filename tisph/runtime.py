@@ -36,13 +36,14 @@ def _arch_name(arch) -> str:
     return str(arch).split(".")[-1]
 
 
-def init(arch: str = "cpu", *, quiet: bool = True, debug: bool = False) -> str:
+def init(arch: str = "cpu", *, quiet: bool = True, debug: bool = False, kernel_profiler: bool = False) -> str:
     """Initialise Taichi once and return the name of the arch obtained (e.g. 'x64').
 
     `gpu` tries CUDA, then Metal, then Vulkan, and takes the first that starts; on a
     machine with no GPU, Vulkan would be a software rasteriser (lavapipe) slower than
     the CPU backend, which is why the default is `cpu` and `gpu` must be asked for.
     A second call with the same request is a no-op; with another one it is an error.
+    `kernel_profiler` turns on Taichi's per-kernel timer (`ti.profiler`; tisph bench, tests).
     """
     if arch not in ARCH_CHOICES:
         raise ArchError(f"--arch: unknown arch {arch!r} (allowed: {', '.join(ARCH_CHOICES)})")
@@ -60,6 +61,7 @@ def init(arch: str = "cpu", *, quiet: bool = True, debug: bool = False) -> str:
         offline_cache=True,
         offline_cache_file_path=_offline_cache_dir(),
         debug=debug,
+        kernel_profiler=kernel_profiler,
         log_level=ti.WARN if quiet else ti.INFO,
     )
     if arch == "cpu":

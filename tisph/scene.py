@@ -138,12 +138,53 @@ OUTPUT = [
     P("track", "ints", (), doc="fluid particle ids (1-based) written to probes.csv", lo=1),
     P("gauges", "gauges", (), "m", "level gauges: x (2D) or [x, y] (3D) of vertical gauge lines"),
 ]
+# Effects: family -> kind -> its parameters. A scene enables one kind per family with
+# `[effects.FAMILY] kind = "KIND"`; an absent table leaves the family off (not built).
 EFFECTS = {
-    "gravity": [P("g", "vec", unit="m/s^2", doc="gravitational acceleration")],
-    "artificial_viscosity": [
-        P("alpha", "float", 0.02, "", "Monaghan (1992) linear coefficient", lo=0.0, hi=5.0),
-        P("beta", "float", 0.0, "", "Monaghan (1992) quadratic coefficient", lo=0.0, hi=5.0),
-    ],
+    "gravity": {
+        "uniform": [P("g", "vec", unit="m/s^2", doc="gravitational acceleration (uniform body force)")],
+    },
+    "artificial_viscosity": {
+        "monaghan1992": [
+            P("alpha", "float", 0.02, "", "Monaghan (1992) linear coefficient", lo=0.0, hi=5.0),
+            P("beta", "float", 0.0, "", "Monaghan (1992) quadratic coefficient", lo=0.0, hi=5.0),
+        ],
+    },
+    "laminar_viscosity": {
+        "morris1997": [
+            P("nu", "float", 1e-6, "m^2/s", "kinematic viscosity (Morris, Fox & Zhu 1997; water 1e-6)",
+              lo=0.0, lo_open=True, hi=10.0),
+        ],
+    },
+    "density_diffusion": {
+        "molteni_colagrossi": [
+            P("delta", "float", 0.1, "", "delta-SPH coefficient (Molteni & Colagrossi 2009)", lo=0.0, hi=1.0),
+        ],
+        "fourtakas": [
+            P("delta", "float", 0.1, "", "delta-SPH coefficient, hydrostatic part removed (Fourtakas et al. 2019)",
+              lo=0.0, hi=1.0),
+        ],
+    },
+    "energy": {
+        "rho_product": [],  # eq. (15): (p_i + p_j)/(rho_i rho_j)
+        "rho_squared": [],  # eq. (16): p_i/rho_i^2 + p_j/rho_j^2
+    },
+    "tensile_correction": {
+        "monaghan2000": [
+            P("epsilon", "float", 0.2, "", "Monaghan (2000) artificial-stress factor for negative pressure",
+              lo=0.0, hi=1.0),
+            P("n", "float", 4.0, "", "exponent of f = W(r)/W(dx)", lo=1.0, hi=10.0),
+        ],
+    },
+    "xsph": {
+        "monaghan1989": [
+            P("epsilon", "float", 0.5, "", "XSPH velocity-smoothing factor (Monaghan 1989)", lo=0.0, hi=1.0),
+        ],
+    },
+}
+EFFECT_KIND_DOC = {
+    ("energy", "rho_product"): "internal energy by eq. (15), (p_i + p_j)/(rho_i rho_j), + viscous heating",
+    ("energy", "rho_squared"): "internal energy by eq. (16), p_i/rho_i^2 + p_j/rho_j^2, + viscous heating",
 }
 SECTIONS = {"domain": DOMAIN, "physics": PHYSICS, "time": TIME, "output": OUTPUT}
 ARRAYS = {"fluid": FLUID, "wall": WALL, "body": BODY}
@@ -519,12 +560,12 @@ def from_dict(raw: dict, path: str = "<scene>", default_name: str = "scene") -> 
         c.err("effects", "must be a table of effect tables")
         raw_eff = {}
     for name, tbl in raw_eff.items():
-        if name not in EFFECTS:
-            c.unknown(f"effects.{name}", name, list(EFFECTS))
-            continue
-        v = c.table(tbl, f"effects.{name}", EFFECTS[name], dim)
+        v = _effect_table(c, name, tbl, dim)
         if v is not None:
             effects.append((name, tuple(v.items())))
+    if sec["physics"].get("density") != "continuity" and "density_diffusion" in raw_eff:
+        c.err("effects.density_diffusion", "needs physics.density = \"continuity\" (it is a term of the"
+                                           f" continuity equation), got {sec['physics'].get('density')!r}")
 
     scene = None
     if not c.errors:
@@ -535,6 +576,29 @@ def from_dict(raw: dict, path: str = "<scene>", default_name: str = "scene") -> 
     if c.errors:
         raise SceneError(path, c.errors)
     return scene
+
+
+def _effect_table(c: _Check, name: str, tbl, dim):
+    """Validate one `[effects.NAME]` table: its `kind`, then that kind's parameters."""
+    key = f"effects.{name}"
+    if name not in EFFECTS:
+        c.unknown(key, name, list(EFFECTS))
+        return None
+    kinds = list(EFFECTS[name])
+    if not isinstance(tbl, dict):
+        c.err(key, f"must be a table with a kind (allowed kinds: {', '.join(kinds)})")
+        return None
+    kind = tbl.get("kind")
+    if kind is None:
+        c.err(f"{key}.kind", f"missing (required: which {name} to use; allowed: {', '.join(kinds)})")
+        return None
+    if not isinstance(kind, str) or kind not in kinds:
+        close = difflib.get_close_matches(str(kind), kinds, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        c.err(f"{key}.kind", f"invalid value {kind!r} (allowed: {', '.join(kinds)}){hint}")
+        return None
+    v = c.table(tbl, key, EFFECTS[name][kind], dim, extra=("kind",))
+    return None if v is None else {"kind": kind} | v
 
 
 def _build(raw, path, default_name, top, sec, arrays, motions, effects) -> Scene:
@@ -684,12 +748,13 @@ def _with_derived(c: _Check, s: Scene) -> Scene:
     c0 = ph.c0 if ph.c0 is not None else 10.0 * u_max
     B = c0 * c0 * ph.rho0 / ph.gamma
     # Limits (Monaghan 1992; Morris et al. 1997): acoustic h/(c0 + u), force sqrt(h/|a|),
-    # viscous h^2/nu with the artificial viscosity's nu = alpha h c0 / (2 (dim + 2)).
+    # viscous h^2/(2 nu), nu summed over the viscosity effects (tisph.effects.scene_viscosity).
     cfl = s.time.cfl
     dt_ac = cfl * h / (c0 + u_max)
     dt_f = cfl * math.sqrt(h / gnorm) if gnorm > 0 else math.inf
-    av = s.effect("artificial_viscosity")
-    nu = av["alpha"] * h * c0 / (2.0 * (dim + 2)) if av and av["alpha"] > 0 else 0.0
+    from .effects import scene_viscosity
+
+    nu = scene_viscosity(s, h, c0)
     dt_v = 0.5 * cfl * h * h / nu if nu > 0 else math.inf
     dt_lim = min(dt_ac, dt_f, dt_v)
     if s.time.dt is not None:
@@ -767,6 +832,11 @@ def schema_markdown() -> str:
     rows("[body.motion] ", MOTION_COMMON)
     for law in ("table", "linear", "sine"):
         rows(f"[body.motion] law={law}{'/smoothstep' if law == 'linear' else ''}: ", MOTION_LAWS[law])
-    for name, params in EFFECTS.items():
-        rows(f"effects.{name}.", params)
+    for name, kinds in EFFECTS.items():
+        lines.append(f"| `effects.{name}.kind` | str | required (table absent = off) |  | {', '.join(kinds)} |"
+                     f" which {name} to use |")
+        for kind, params in kinds.items():
+            if not params:
+                lines.append(f"| `effects.{name}` kind={kind} | | | | | {EFFECT_KIND_DOC.get((name, kind), '')} |")
+            rows(f"effects.{name} kind={kind}: ", params)
     return "\n".join(lines)

@@ -164,6 +164,14 @@ class Simulation:
         self.particle_fields.append(f)
         return f
 
+    def add_scalar_field(self, dtype=ti.f32):
+        """Allocate a single value for an effect (e.g. a reduction), freed with the simulation."""
+        if self._fb is None:
+            raise RuntimeError("fields can only be added while the Simulation is built")
+        f = ti.field(dtype)
+        self._fb.place(f)
+        return f
+
     def add_live_parameter(self, name: str, value: float):
         """A scalar that kernels read from a field, so it can change between steps
         without recompiling (the live window's panel). Returns (field, index)."""
@@ -327,9 +335,10 @@ class Simulation:
                 self.rho_prev[i] = self.rho[i]
                 self.rho[i] += 0.5 * dt * self.drho[i]
                 self.p[i] = self.eos(self.rho[i])
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):  # a scene without bodies compiles no body loop
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.func
     def _density_task(self, i, j, xij, r, ret: ti.template()):
@@ -390,20 +399,25 @@ class Simulation:
             self.rho[i] = self.eos_inverse(pw)
 
     @ti.func
+    def pressure_coef(self, i, j, form: ti.template()):
+        """C_ij of the momentum eq. (14) p_i/rho_i^2 + p_j/rho_j^2 (form rho_squared) or
+        (13) (p_i + p_j)/(rho_i rho_j) (rho_product); sigma = -p I. Against a boundary
+        particle p_i < 0 is clipped to 0: fluid tension must not pull fluid into a wall."""
+        pi = self.p[i]
+        if self.kind[j] != FLUID:
+            pi = ti.max(pi, 0.0)
+        coef = 0.0
+        if ti.static(form == "rho_squared"):
+            coef = pi / (self.rho[i] * self.rho[i]) + self.p[j] / (self.rho[j] * self.rho[j])
+        else:
+            coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
+        return coef
+
+    @ti.func
     def _force_task(self, i, j, xij, r, ret: ti.template()):
         if j != i:
             gw = self.kernel.grad_W(xij, r)
-            pi = self.p[i]
-            if self.kind[j] != FLUID:
-                pi = ti.max(pi, 0.0)  # against a wall, fluid tension must not pull it in
-            coef = 0.0
-            if ti.static(self.momentum_form == "rho_squared"):
-                # eq. (14): sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij, sigma = -p I
-                coef = pi / (self.rho[i] * self.rho[i]) + self.p[j] / (self.rho[j] * self.rho[j])
-            else:
-                # eq. (13): sum_j m_j (p_i + p_j)/(rho_i rho_j) grad W_ij
-                coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
-            acc = -self.m * coef * gw
+            acc = -self.m * self.pressure_coef(i, j, self.momentum_form) * gw
             for e in ti.static(self.fx_pair_acc):
                 acc += e.pair_acc(self, i, j, xij, r, gw)
             for d in ti.static(range(self.dim)):
@@ -475,9 +489,10 @@ class Simulation:
                 e.post_correct(self, i, dt)
             for _pass in ti.static(range(2)):
                 self._keep_out_of_solids(i)
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):  # a scene without bodies compiles no body loop
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.func
     def _push_out_of_box(self, i, lo, hi, vel_wall):
@@ -530,8 +545,9 @@ class Simulation:
     def _end_step_bodies(self):
         for _ in range(1):
             self._eval_bodies(self.clock[TAU])
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.kernel
     def _reset_maxes(self):
@@ -707,6 +723,9 @@ class Simulation:
         for k in range(len(self.gauges)):
             y = d[D_N + k]
             out[f"level_{k}"] = float(y + 0.5 * self.dx) if y > -1e29 else 0.0
+        for e in self.effects:
+            if hasattr(e, "diagnostics"):
+                out.update(e.diagnostics(self, out))
         return out
 
     @ti.kernel
