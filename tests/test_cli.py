@@ -67,3 +67,22 @@ def test_3d_scene_runs(tmp_path):
     assert d["nonfinite"] == 0 and d["lost"] == 0 and d["kinetic_energy"] > 0
     assert sim.state()["x"].shape[1] == 3
     sim.close()
+
+
+def test_bench_effects_table_and_csv(tmp_path, capsys):
+    out = tmp_path / "bench"
+    code = cli.main(["bench", "effects", str(SCENES / "hydro_small.toml"), "--steps", "3", "--rounds", "1",
+                     "--set", "effects.xsph.kind=monaghan1989", "--out", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "| effect | kind | step with (ms) | step without (ms) | share of the step |" in text
+    rows = _rows(out / "bench_effects.csv")
+    assert [r["effect"] for r in rows] == ["all", "gravity", "artificial_viscosity", "xsph"]
+    assert all(float(r["step_ms_without"]) > 0 for r in rows)
+
+
+def test_bench_modes(capsys):
+    assert cli.main(["bench"]) == 2
+    assert "not implemented here yet" in capsys.readouterr().err
+    assert cli.main(["bench", "effect", "gate"]) == 2
+    assert "unknown mode 'effect'" in capsys.readouterr().err

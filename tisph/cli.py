@@ -134,6 +134,47 @@ def cmd_run(args) -> int:
     return 130 if status == "interrupted" else 0
 
 
+BENCH_MODES = ("effects",)
+
+
+def cmd_bench(args) -> int:
+    """`tisph bench effects SCENE`: what each effect costs (tisph.bench)."""
+    if args.mode is None:
+        raise UsageError("bench: the throughput benchmark (`tisph bench` with no mode) is not implemented here yet;"
+                         f" modes: {', '.join(BENCH_MODES)}")
+    if args.mode not in BENCH_MODES:
+        raise UsageError(f"bench: unknown mode {args.mode!r} (allowed: {', '.join(BENCH_MODES)})")
+    if args.scene is None:
+        raise UsageError("bench effects: missing SCENE (a .toml file or a built-in scene name)")
+    from . import bench
+
+    s = _load(args)
+    if not s.effects and not s.bodies:
+        raise UsageError(f"bench effects: scene {s.name} enables no effect and no moving body")
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a folder")
+    arch = runtime.init(args.arch, kernel_profiler=True)
+    rows = bench.bench_effects(s, steps=args.steps, rounds=args.rounds)
+    print(f"tisph bench effects {s.name}: {args.steps} steps x {args.rounds} rounds per variant (best round),"
+          f" arch {arch}, {rows[0]['particles_without']} particles")
+    print(bench.markdown(rows))
+    if args.out is not None:
+        path = Path(args.out) / "bench_effects.csv"
+        bench.write_csv(rows, path)
+        print(f"tisph: wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tisph", description="Taichi WCSPH sandbox")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -159,6 +200,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("scenes", help="list the built-in scenes")
     sp.set_defaults(func=cmd_scenes)
+
+    sp = sub.add_parser("bench", help="benchmarks: `bench effects SCENE` = the cost of each effect")
+    sp.add_argument("mode", nargs="?", default=None, help="effects (the throughput benchmark: not yet)")
+    sp.add_argument("scene", nargs="?", default=None, help="a scene file (.toml) or a built-in scene name")
+    sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", default=[],
+                    help="override a scene value (TOML syntax; repeatable)")
+    sp.add_argument("--steps", type=_positive_int, default=200, help="timed steps per variant and round (default 200)")
+    sp.add_argument("--rounds", type=_positive_int, default=3, help="interleaved timing rounds (default 3)")
+    sp.add_argument("--out", type=Path, default=None, help="folder for bench_effects.csv")
+    sp.add_argument("--arch", choices=runtime.ARCH_CHOICES, default="cpu", help="Taichi backend (default cpu)")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("schema", help="print the scene-format reference (Markdown)")
     sp.set_defaults(func=cmd_schema)

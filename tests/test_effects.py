@@ -1,0 +1,297 @@
+"""Each effect: absent, nothing of it is built or launched; present, the physics it should.
+
+References are analytic (Couette series, the XSPH formula evaluated in numpy) or a
+physical contrast with the same scene without the effect; never tisph's own output.
+"""
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from conftest import SCENES
+from tisph import solver as solver_mod
+from tisph.bench import clear_kernel_records, kernel_records, launched_kernels
+from tisph.scene import EFFECTS, SceneError, from_dict
+
+G = 9.81
+HYDRO = tomllib.loads((SCENES / "hydro_small.toml").read_text())
+# One table per effect family, with the extra per-particle fields it allocates.
+TABLES = {
+    "laminar_viscosity": ({"kind": "morris1997", "nu": 1e-4}, 0),
+    "density_diffusion": ({"kind": "fourtakas"}, 0),
+    "energy": ({"kind": "rho_squared"}, 2),
+    "tensile_correction": ({"kind": "monaghan2000"}, 0),
+    "xsph": ({"kind": "monaghan1989"}, 1),
+}
+
+
+def _scene(raw_extra=None, effects=None, base=HYDRO):
+    raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    if effects is not None:
+        raw["effects"] = effects
+    for k, v in (raw_extra or {}).items():
+        raw[k] = v
+    return from_dict(raw)
+
+
+def _sim(scene):
+    return solver_mod.Simulation(scene)
+
+
+def _hooks(sim):
+    return [e for name in dir(sim) if name.startswith("fx_") for e in getattr(sim, name)]
+
+
+def test_every_family_is_tested():
+    assert set(TABLES) | {"gravity", "artificial_viscosity"} == set(EFFECTS)
+
+
+@pytest.mark.parametrize("family", sorted(TABLES))
+def test_absent_effect_builds_allocates_and_launches_nothing(family):
+    table, n_fields = TABLES[family]
+    base_fx = dict(HYDRO["effects"])
+    off = _sim(_scene(effects=base_fx))
+    on = _sim(_scene(effects=base_fx | {family: table}))
+    assert family not in [e.name for e in off.effects]
+    assert family in [e.name for e in _hooks(on)]
+    assert len(on.particle_fields) - len(off.particle_fields) == n_fields
+    # Fields are allocated for the particles only when the effect is on.
+    for f in on.particle_fields[len(off.particle_fields):]:
+        assert f.shape == (on.N,)
+    launched = {}
+    for label, sim in (("off", off), ("on", on)):
+        sim.warmup()
+        launched[label] = launched_kernels(lambda: (sim.advance_to(0.002), sim.diagnostics()))
+        sim.close()
+    own = {k for k in launched["on"] - launched["off"]}
+    # Only the energy has a kernel of its own (its diagnostic sum); pairwise terms are
+    # unrolled inside the force pass, so "off" leaves no code of theirs there.
+    assert own == ({"internal_energy_sum"} if family == "energy" else set())
+
+
+def test_scene_without_bodies_compiles_no_body_loop(monkeypatch):
+    """With parallel loops (no serialisation), each body loop is one task of _predict and
+    _correct; a scene without bodies has none."""
+    monkeypatch.setattr(solver_mod, "SERIAL_BELOW", 0)
+    gate = tomllib.loads((SCENES / "gate_coarse.toml").read_text())
+    counts = {}
+    for label, raw in (("gate", gate), ("none", {k: v for k, v in gate.items() if k != "body"})):
+        sim = _sim(from_dict(raw | {"physics": {"c0": 40.0}}))
+        sim.warmup()
+        clear_kernel_records()
+        sim.advance_to(0.001)
+        names = {n for n, _ in kernel_records()}
+        counts[label] = {k: sum(n.startswith(k + "_c") for n in names) for k in ("_predict", "_correct")}
+        sim.close()
+    assert counts["none"]["_predict"] == counts["gate"]["_predict"] - 1
+    assert counts["none"]["_correct"] == counts["gate"]["_correct"] - 1
+
+
+def test_effect_kind_errors():
+    with pytest.raises(SceneError) as e:
+        _scene(effects={"xsph": {"epsilon": 0.5}})
+    assert "effects.xsph.kind: missing" in str(e.value) and "monaghan1989" in str(e.value)
+    with pytest.raises(SceneError) as e:
+        _scene(effects={"density_diffusion": {"kind": "fourtaks"}})
+    assert "effects.density_diffusion.kind: invalid value 'fourtaks'" in str(e.value)
+    assert "did you mean 'fourtakas'" in str(e.value)
+    with pytest.raises(SceneError) as e:
+        _scene({"physics": {"density": "summation"}}, effects={"density_diffusion": {"kind": "fourtakas"}})
+    assert 'effects.density_diffusion: needs physics.density = "continuity"' in str(e.value)
+    with pytest.raises(SceneError) as e:
+        _scene(effects={"xsph": {"kind": "monaghan1989", "eps": 0.5}})
+    assert "effects.xsph.eps: unknown key" in str(e.value) and "did you mean 'epsilon'" in str(e.value)
+
+
+# ------------------------------------------------------------------ physics
+def _couette_series(y, t, U, L, nu, terms=200):
+    """Start-up Couette flow (plate at y = L moving at U from t = 0, floor fixed):
+    u = U y/L + sum_n 2U/(n pi) (-1)^n sin(n pi y/L) exp(-nu n^2 pi^2 t / L^2)."""
+    n = np.arange(1, terms + 1)[:, None]
+    s = 2 * U / (n * np.pi) * (-1.0) ** n * np.sin(n * np.pi * y / L) * np.exp(-nu * n**2 * np.pi**2 * t / L**2)
+    return U * y / L + s.sum(axis=0)
+
+
+def _couette(U, L, dx, length, end_time):
+    """Fluid 0 < y < L, 0 < x < length on a fixed floor, under a plate moving at U along x
+    from t = 0 (a linear law; both 4 dx thick and longer than the fluid); no gravity."""
+    return {
+        "dim": 2, "dx": dx, "end_time": end_time,
+        "fluid": [{"min": [0.0, 0.0], "max": [length, L], "pressure": "zero"}],
+        "wall": [{"kind": "box", "min": [-0.4, -4 * dx], "max": [length + 0.4, 0.0]}],
+        "body": [{"name": "plate", "min": [-0.4, L], "max": [length + 0.4, L + 4 * dx],
+                  "motion": {"law": "linear", "axis": "x", "t0": 0.0, "t1": 100.0, "end": 100.0 * U}}],
+    }
+
+
+def test_laminar_viscosity_couette_start_up():
+    """Morris et al. (1997)'s test: fluid between a fixed floor and a plate moving at U;
+    the mid-channel profile follows the series solution during start-up (0.3 L^2/nu) and
+    when 95 % developed (0.5 L^2/nu, the transient term is then 0.7 % of U). Measured:
+    3.0 % and 3.3 % of U, at the row next to the plate: walls at their prescribed velocity
+    (no Adami extrapolation) slip by about dx/3 each. Later the free channel ends (tisph has
+    no periodic boundaries) reach the middle, so the run stops there."""
+    U, L, nu, dx = 1.0, 0.1, 0.05, 0.005
+    raw = _couette(U, L, dx, length=0.6, end_time=0.1)
+    raw["effects"] = {"laminar_viscosity": {"kind": "morris1997", "nu": nu}}
+    sim = _sim(from_dict(raw))
+    assert sim.scene.derived.dt_viscous == pytest.approx(0.125 * sim.h**2 / nu)
+    for t in (0.06, 0.1):  # 0.3 and 0.5 viscous times L^2/nu
+        sim.advance_to(t)
+        st = sim.state()
+        fl = st["kind"] == 0
+        x, u = st["x"][fl], st["v"][fl, 0]
+        mid = np.abs(x[:, 0] - 0.3) < 0.1
+        rows = np.round(x[mid, 1] / dx - 0.5).astype(int)
+        ys = (np.arange(rows.max() + 1) + 0.5) * dx
+        prof = np.array([u[mid][rows == k].mean() for k in range(len(ys))])
+        ref = _couette_series(ys, t, U, L, nu)
+        assert np.max(np.abs(prof - ref)) < 0.04 * U, (t, prof, ref)
+    assert sim.diagnostics()["lost"] == 0
+    sim.close()
+
+
+def test_laminar_viscosity_without_effect_leaves_shear():
+    """Control: without the viscosity the plate drags nothing far from it."""
+    U, L, dx = 1.0, 0.1, 0.005
+    raw = _couette(U, L, dx, length=0.2, end_time=0.02)
+    sim = _sim(from_dict(raw))
+    sim.advance_to(0.02)
+    st = sim.state()
+    fl = st["kind"] == 0
+    centre = fl & (np.abs(st["x"][:, 1] - 0.5 * L) < dx)
+    assert abs(st["v"][centre, 0].mean()) < 0.02 * U  # the series gives 0.21 U with nu = 0.05
+    sim.close()
+
+
+def _free_block(effects, n=20, dt=None):
+    raw = {"dim": 2, "dx": 0.02, "end_time": 1.0,
+           "fluid": [{"min": [0.0, 0.0], "max": [0.02 * n, 0.02 * n], "pressure": "zero"}],
+           "physics": {"c0": 10.0}, "effects": effects}
+    if dt:
+        raw["time"] = {"dt": dt}
+    return _sim(from_dict(raw))
+
+
+def test_xsph_moves_particles_with_the_smoothed_velocity():
+    """One short step from a random velocity field: particles move with
+    v_i + eps sum_j m/rho_bar (v_j - v_i) W_ij (Monaghan 1989), computed here in numpy."""
+    eps, dt = 0.5, 1e-4
+    sim = _free_block({"xsph": {"kind": "monaghan1989", "epsilon": eps}}, dt=dt)
+    rng = np.random.default_rng(3)
+    v0 = rng.normal(0.0, 0.1, (sim.N, 2)).astype(np.float32)
+    sim.v.from_numpy(v0)
+    sim._start()
+    x0 = sim.x.to_numpy().astype(np.float64)
+    sim.advance_to(dt)
+    disp = (sim.x.to_numpy() - x0) / dt
+    r = np.linalg.norm(x0[:, None] - x0[None], axis=-1)
+    s = r / sim.h
+    w = np.where(s < 1, 1 - 1.5 * s**2 + 0.75 * s**3, np.where(s < 2, 0.25 * (2 - s) ** 3, 0.0))
+    w *= 10 / (7 * np.pi * sim.h**2)
+    u_hat = v0 + eps * (sim.m / 1000.0) * (w[:, :, None] * (v0[None] - v0[:, None])).sum(1)
+    inner = np.all((x0 > 0.1) & (x0 < 0.3), axis=1)
+    err = np.abs(disp[inner] - u_hat[inner]).max()
+    assert err < 0.02 * 0.1, err
+    assert np.var(u_hat[inner]) < 0.7 * np.var(v0[inner])  # smoothed: less spread
+    assert np.abs(disp[inner] - v0[inner]).max() > 10 * err  # and not the plain velocity
+    sim.close()
+
+
+def _pair_fraction(sim):
+    x = sim.state()["x"][: sim.nf].astype(np.float64)
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    np.fill_diagonal(d, 1e9)
+    return float(np.mean(d.min(axis=1) < 0.6 * sim.dx))
+
+
+@pytest.mark.parametrize("on", [False, True], ids=["off", "monaghan2000"])
+def test_tensile_correction_prevents_clumping(on):
+    """An expanding free block (v = 2/s (x - x_c)) is under tension; without the
+    correction particles pair up (tensile instability), with it they stay apart."""
+    sim = _free_block({"tensile_correction": {"kind": "monaghan2000"}} if on else {})
+    x0 = sim.x.to_numpy()
+    sim.v.from_numpy((2.0 * (x0 - 0.2)).astype(np.float32))
+    sim._start()
+    sim.advance_to(0.2)
+    frac = _pair_fraction(sim)
+    if on:
+        assert frac < 0.02, frac
+    else:
+        assert frac > 0.3, frac  # measured 0.51: the instability the correction removes
+    sim.close()
+
+
+def _noisy_hydrostatic(effects, t=0.05):
+    sim = _sim(_scene(effects=dict(HYDRO["effects"]) | effects))
+    st = sim.state()
+    fl = st["kind"] == 0
+    y = st["x"][fl, 1]
+    rho_h = 1000.0 * (1.0 + 1000.0 * G * (0.4 - y) / sim.B) ** (1.0 / sim.gamma)
+    rng = np.random.default_rng(7)
+    rho = st["rho"].copy()
+    rho[fl] = rho_h * (1.0 + 0.005 * rng.standard_normal(fl.sum()))
+    p = st["p"].copy()
+    p[fl] = sim.B * ((rho[fl] / 1000.0) ** sim.gamma - 1.0)
+    sim.rho.from_numpy(rho.astype(np.float32))
+    sim.p.from_numpy(p.astype(np.float32))
+    sim._start()
+    sim.advance_to(t)
+    st = sim.state()
+    fl = st["kind"] == 0
+    y = st["x"][fl, 1]
+    rho_h = 1000.0 * (1.0 + 1000.0 * G * (0.4 - y) / sim.B) ** (1.0 / sim.gamma)
+    deep = y < 0.3  # below the free-surface layer
+    noise = float(np.sqrt(np.mean((st["rho"][fl][deep] / rho_h[deep] - 1.0) ** 2)))
+    sim.close()
+    return noise
+
+
+def test_density_diffusion_damps_density_noise():
+    """0.5 % random density noise on still water: delta-SPH (both kinds) leaves far less of
+    it after 0.05 s than the continuity equation alone."""
+    plain = _noisy_hydrostatic({})
+    for kind in ("molteni_colagrossi", "fourtakas"):
+        diffused = _noisy_hydrostatic({"density_diffusion": {"kind": kind, "delta": 0.1}})
+        assert diffused < 0.5 * plain, (kind, diffused, plain)
+
+
+def test_energy_equation_conserves_total_energy_in_a_dam_break():
+    """Energy eq. (16) with momentum (14), artificial viscosity the only dissipation:
+    kinetic + potential + internal energy stays within 1 % of its initial value over a
+    coarse dam break through the impact on the far wall, and the heat equals the
+    mechanical energy lost within 1 %. (cfl 0.1: at cfl 0.25 the time-integration error
+    of the impact reaches 1.8 %; see README_effects.md.)"""
+    from tisph import load_scene
+
+    s = load_scene("dam_break", ["dx=0.04", "time.cfl=0.1", "effects.energy.kind=rho_squared"])
+    sim = _sim(s)
+    d0 = sim.diagnostics()
+    assert d0["internal_energy"] == 0.0 and d0["total_energy"] == pytest.approx(d0["mechanical_energy"])
+    for t in (0.4, 0.8, 1.2):
+        sim.advance_to(t)
+        d = sim.diagnostics()
+        assert abs(d["total_energy"] - d0["total_energy"]) < 0.01 * d0["total_energy"], (t, d)
+    lost = d0["mechanical_energy"] - d["mechanical_energy"]
+    assert lost > 0.1 * d0["mechanical_energy"]  # the surge has hit the far wall
+    assert d["internal_energy"] == pytest.approx(lost, rel=0.01)
+    sim.close()
+
+
+def test_energy_columns_only_when_enabled():
+    sim = _sim(_scene())
+    d = sim.diagnostics()
+    assert "internal_energy" not in d and "total_energy" not in d
+    sim.close()
+
+
+def test_gravity_is_an_effect():
+    """Without the gravity table there is no body force: still water stays exactly still
+    (and c0 must be given)."""
+    sim = _sim(_scene({"physics": {"c0": 20.0}}, effects={}))
+    sim.advance_to(0.05)
+    assert sim.diagnostics()["max_speed"] < 1e-6
+    assert not math.isfinite(sim.scene.derived.dt_force)
+    sim.close()
