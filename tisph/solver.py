@@ -162,6 +162,7 @@ class Simulation:
         self.fx_body_acc = has("body_acc")
         self.fx_post_correct = has("post_correct")
         self.fx_drift = has("drift_velocity")
+        self.fx_absorb = has("absorb")
         offset = self.dim + 1
         for e in self.fx_pair_extra:
             e.extra_offset = offset
@@ -176,6 +177,14 @@ class Simulation:
         f = ti.field(dtype) if n is None else ti.Vector.field(n, dtype)
         self._fb.dense(ti.i, self.N).place(f)
         self.particle_fields.append(f)
+        return f
+
+    def add_scalar_field(self, dtype=ti.f32):
+        """Allocate a single value for an effect (e.g. a reduction), freed with the simulation."""
+        if self._fb is None:
+            raise RuntimeError("fields can only be added while the Simulation is built")
+        f = ti.field(dtype)
+        self._fb.place(f)
         return f
 
     def add_live_parameter(self, name: str, value: float):
@@ -345,9 +354,10 @@ class Simulation:
                 self.rho_prev[i] = self.rho[i]
                 self.rho[i] += 0.5 * dt * self.drho[i]
                 self.p[i] = self.eos(self.rho[i])
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):  # a scene without bodies compiles no body loop
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.func
     def _density_task(self, i, j, xij, r, ret: ti.template()):
@@ -408,18 +418,24 @@ class Simulation:
             self.rho[i] = self.eos_inverse(pw)
 
     @ti.func
+    def pressure_coef(self, i, j, form: ti.template()):
+        """C_ij of the momentum eq. (14) p_i/rho_i^2 + p_j/rho_j^2 (form rho_squared) or
+        (13) (p_i + p_j)/(rho_i rho_j) (rho_product); sigma = -p I. Walls take part with
+        their Adami pressure unchanged (no tension clip: a one-sided wall force was measured
+        to create up to 15% mechanical energy in a stiff-EOS impact)."""
+        pi = self.p[i]
+        coef = 0.0
+        if ti.static(form == "rho_squared"):
+            coef = pi / (self.rho[i] * self.rho[i]) + self.p[j] / (self.rho[j] * self.rho[j])
+        else:
+            coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
+        return coef
+
+    @ti.func
     def _force_task(self, i, j, xij, r, ret: ti.template()):
         if j != i:
             gw = self.kernel.grad_W(xij, r)
-            pi = self.p[i]
-            coef = 0.0
-            if ti.static(self.momentum_form == "rho_squared"):
-                # eq. (14): sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij, sigma = -p I
-                coef = pi / (self.rho[i] * self.rho[i]) + self.p[j] / (self.rho[j] * self.rho[j])
-            else:
-                # eq. (13): sum_j m_j (p_i + p_j)/(rho_i rho_j) grad W_ij
-                coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
-            acc = -self.m * coef * gw
+            acc = -self.m * self.pressure_coef(i, j, self.momentum_form) * gw
             for e in ti.static(self.fx_pair_acc):
                 acc += e.pair_acc(self, i, j, xij, r, gw)
             for d in ti.static(range(self.dim)):
@@ -491,9 +507,10 @@ class Simulation:
                 e.post_correct(self, i, dt)
             for _pass in ti.static(range(2)):
                 self._keep_out_of_solids(i)
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):  # a scene without bodies compiles no body loop
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.func
     def _push_out_of_box(self, i, lo, hi, vel_wall):
@@ -525,7 +542,15 @@ class Simulation:
             vn = (self.v[i] - vel_wall).dot(n)
             if vn < 0.0:
                 self.v[i] -= vn * n
+                self._absorb(i, 0.5 * vn * vn)
             ti.atomic_add(self.guard[0], 1)
+
+    @ti.func
+    def _absorb(self, i, q):
+        """The guard's inelastic stop releases q (J/kg): effects with an `absorb` hook
+        (the energy equation) take it as heat."""
+        for e in ti.static(self.fx_absorb):
+            e.absorb(self, i, q)
 
     @ti.func
     def _keep_in_tank(self, i, lo, hi, outer_lo, outer_hi, open_top: ti.template()):
@@ -542,6 +567,7 @@ class Simulation:
                 in_inner = False
         if in_outer and not in_inner:
             eps = 1e-4 * self.dx
+            v_before = self.v[i]
             for d in ti.static(range(self.dim)):
                 if xi[d] < lo[d]:
                     self.x[i][d] = lo[d] + eps
@@ -550,6 +576,7 @@ class Simulation:
                     if xi[d] > hi[d]:
                         self.x[i][d] = hi[d] - eps
                         self.v[i][d] = ti.min(self.v[i][d], 0.0)
+            self._absorb(i, 0.5 * (v_before.dot(v_before) - self.v[i].dot(self.v[i])))
             ti.atomic_add(self.guard[0], 1)
 
     @ti.func
@@ -575,8 +602,9 @@ class Simulation:
     def _end_step_bodies(self):
         for _ in range(1):
             self._eval_bodies(self.clock[TAU])
-        for i in range(self.nbody0, self.N):
-            self._place_body_particle(i)
+        if ti.static(self.n_bodies > 0):
+            for i in range(self.nbody0, self.N):
+                self._place_body_particle(i)
 
     @ti.kernel
     def _reset_maxes(self):
@@ -796,6 +824,9 @@ class Simulation:
         for k in range(len(self.gauges)):
             y = d[D_N + k]
             out[f"level_{k}"] = float(y + 0.5 * self.dx) if y > -1e29 else 0.0
+        for e in self.effects:
+            if hasattr(e, "diagnostics"):
+                out.update(e.diagnostics(self, out))
         return out
 
     @ti.kernel
