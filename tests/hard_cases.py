@@ -16,11 +16,11 @@ def tank_scene(dx=0.04, column=(0.6, 0.6), tank=(1.6, 1.0), end=1.0, alpha=0.02,
         "dim": 2, "dx": dx, "end_time": end,
         "fluid": [{"min": [0.0, 0.0], "max": list(column)}],
         "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": list(tank)}],
-        "effects": {"gravity": {"g": [0.0, -G]}},
+        "effects": {"gravity": {"kind": "uniform", "g": [0.0, -G]}},
         "output": {"interval": 0.05},
     }
     if alpha is not None:
-        s["effects"]["artificial_viscosity"] = {"alpha": alpha}
+        s["effects"]["artificial_viscosity"] = {"kind": "monaghan1992", "alpha": alpha}
     if gate is not None:
         x0 = column[0]
         s["body"] = [{"name": "gate", "min": [x0, 0.0], "max": [x0 + 3 * dx, tank[1]], "motion": gate}]
@@ -57,7 +57,8 @@ def check_invariants(rows, *, max_density_error, max_speed, energy_slack=None, n
     """The suite's invariants, checked at every output row:
     finite; none lost; none inside a wall or body; no particle missing from the counts;
     max |rho/rho0 - 1| <= max_density_error; max speed <= max_speed; and, if energy_slack
-    is given, mechanical energy <= its initial value + energy_slack (J/m)."""
+    is given, mechanical energy <= its initial value + the work of the moving bodies on the
+    fluid + energy_slack (J/m)."""
     e0 = rows[0]["mechanical_energy"]
     for d in rows:
         where = f"t = {d['t']:.3f}"
@@ -67,7 +68,8 @@ def check_invariants(rows, *, max_density_error, max_speed, energy_slack=None, n
         assert d["max_density_error"] <= max_density_error, (where, d["max_density_error"])
         assert d["max_speed"] <= max_speed, (where, d["max_speed"])
         if energy_slack is not None:
-            assert d["mechanical_energy"] <= e0 + energy_slack, (where, d["mechanical_energy"], e0)
+            work = d.get("body_work", 0.0)
+            assert d["mechanical_energy"] <= e0 + work + energy_slack, (where, d["mechanical_energy"], e0, work)
         if "n_left" in d:
             assert d["n_left"] + d["n_right"] <= n_fluid
 
@@ -78,7 +80,7 @@ def summary(rows) -> dict:
         "max_density_error": max(d["max_density_error"] for d in rows),
         "max_compression": max(d["max_compression"] for d in rows),
         "max_speed": max(d["max_speed"] for d in rows),
-        "energy_rise": max(d["mechanical_energy"] for d in rows) - e0,
+        "energy_rise": max(d["mechanical_energy"] - d.get("body_work", 0.0) for d in rows) - e0,
         "e0": e0,
         "corrections": rows[-1]["boundary_corrections"],
     }

@@ -19,7 +19,7 @@ import numpy as np
 SERIES_FIRST = ["t", "dt", "gate_opening", "kinetic_energy", "potential_energy", "mechanical_energy",
                 "internal_energy", "total_energy",
                 "max_speed", "max_density_error", "mean_density_error", "max_compression", "n_left", "n_right"]
-SERIES_LAST = ["lost", "inside_solid", "nonfinite", "boundary_corrections"]
+SERIES_LAST = ["body_work", "lost", "inside_solid", "nonfinite", "boundary_corrections"]
 
 
 def versions() -> dict:
@@ -82,7 +82,7 @@ class RunWriter:
         self.last = d
         if self._series is None:
             levels = sorted(k for k in d if k.startswith("level_"))
-            cols = [c for c in SERIES_FIRST if c in d] + levels + SERIES_LAST
+            cols = [c for c in SERIES_FIRST if c in d] + levels + [c for c in SERIES_LAST if c in d]
             self._series = csv.DictWriter(self._series_f, fieldnames=cols, extrasaction="ignore")
             self._series.writeheader()
         self._series.writerow({k: _fmt(d[k]) for k in self._series.fieldnames})

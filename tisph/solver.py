@@ -110,6 +110,8 @@ class Simulation:
         self.probe_x, self.probe_v = vec(), vec()
         fb.dense(ti.i, 5).place(self.clock)
         fb.dense(ti.i, 2).place(self.maxes)
+        self.body_work = ti.field(ti.f32)
+        fb.dense(ti.i, 2).place(self.body_work)  # [power this step, work since t = 0]
         fb.dense(ti.i, BATCH).place(self.dt_hist)
         fb.place(self.batch_k)
         fb.dense(ti.i, 1).place(self.guard)
@@ -167,7 +169,8 @@ class Simulation:
         for e in self.fx_pair_extra:
             e.extra_offset = offset
             offset += e.n_extra
-        self.force_slots = offset
+        self.work_slot = offset  # power of the moving bodies on fluid particle i
+        self.force_slots = offset + (1 if self.n_bodies > 0 else 0)
         self.nu = sum(e.viscosity(self) for e in has("viscosity"))
 
     def add_particle_field(self, dtype=ti.f32, n: int | None = None):
@@ -449,6 +452,9 @@ class Simulation:
                 ex = e.pair_extra(self, i, j, xij, r, gw)
                 for q in ti.static(range(e.n_extra)):
                     ret[e.extra_offset + q] += ex[q]
+            if ti.static(self.n_bodies > 0):
+                if self.kind[j] == BODY:
+                    ret[self.work_slot] += acc.dot(self.v[j])
 
     @ti.kernel
     def _compute_forces(self):
@@ -470,6 +476,8 @@ class Simulation:
             self.drho[i] = acc[self.dim]
             ti.atomic_max(self.maxes[0], self.v[i].norm())
             ti.atomic_max(self.maxes[1], a.norm())
+            if ti.static(self.n_bodies > 0):
+                self.body_work[0] += self.m * acc[self.work_slot]
 
     @ti.func
     def _next_dt(self):
@@ -491,6 +499,8 @@ class Simulation:
         for _ in range(1):
             self.clock[T] += self.clock[DT]
             self.clock[TAU] += self.clock[DT] * self.live[0]
+            self.body_work[1] += self.clock[DT] * self.body_work[0]
+            self.body_work[0] = 0.0
             self.clock[DT_NEXT] = self._next_dt()
             self.maxes[0] = 0.0
             self.maxes[1] = 0.0
@@ -636,12 +646,14 @@ class Simulation:
         ti.sync()
 
     def _step_state(self) -> dict:
-        return {"a": self.a.to_numpy(), "drho": self.drho.to_numpy(), "clock": self.clock.to_numpy()}
+        return {"a": self.a.to_numpy(), "drho": self.drho.to_numpy(), "clock": self.clock.to_numpy(),
+                "body_work": self.body_work.to_numpy()}
 
     def _restore_step_state(self, st: dict) -> None:
         self.a.from_numpy(st["a"])
         self.drho.from_numpy(st["drho"])
         self.clock.from_numpy(st["clock"])
+        self.body_work.from_numpy(st["body_work"])
 
     # ------------------------------------------------------------------ snapshots and restart
     def snapshot_arrays(self) -> dict:
@@ -818,6 +830,7 @@ class Simulation:
             "boundary_corrections": int(self.guard[0]),
         }
         if self.n_bodies:
+            out["body_work"] = float(self.body_work[1])
             out["gate_opening"] = float(self.laws[0].evaluate(float(self.clock[TAU]))[0])
             out["n_left"] = int(d[D_LEFT])
             out["n_right"] = int(d[D_RIGHT])

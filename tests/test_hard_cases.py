@@ -1,0 +1,162 @@
+"""The stability suite: hard cases keep their invariants at every output interval.
+
+Stated bounds (checked in `hard_cases.check_invariants`): all values finite; no particle
+lost or inside a wall or the gate; max |rho/rho0 - 1| <= 0.2 for violent flows (isolated
+splash particles keep a low density under the continuity equation) and <= 0.05 for water
+at rest; max speed <= the run-time guard's bound 3 sqrt(2 g H) + the fastest body speed;
+mechanical energy <= initial + work of the moving bodies + 0.5% (dissipation on).
+Measured values (this machine, CPU) are noted per case. Long cases are marked slow.
+"""
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from hard_cases import G, check_invariants, run_case, tank_scene, u_ref
+from tisph.guard import Guard
+from tisph.scene import from_dict
+
+GATE_LAW = {"law": "table", "axis": "y"}
+
+
+def _bounds(scene, rows, sim, max_density_error=0.2, energy=True, energy_frac=0.005):
+    guard = Guard(from_dict(scene))
+    check_invariants(rows, max_density_error=max_density_error, max_speed=guard.max_speed,
+                     energy_slack=energy_frac * abs(rows[0]["mechanical_energy"]) if energy else None, n_fluid=sim.nf)
+
+
+CASES = {
+    # 1. Gate slam: the gate closes in 0.1 s onto water flowing under it
+    #    (measured: density error 0.08, max speed 3.9 m/s, no energy rise).
+    "gate_slam": tank_scene(gate=GATE_LAW | {"t": [0.0, 0.2, 1.0, 1.1], "value": [0.0, 0.12, 0.12, 0.0]}, end=1.5),
+    # 2. Gate started abruptly: velocity step at t = 0, lifted 0.5 m in 0.1 s (5 m/s, faster
+    #    than the water can follow: instantaneous release) (measured: 0.07, 5.4 m/s).
+    "gate_abrupt": tank_scene(gate={"law": "linear", "axis": "y", "t0": 0.0, "t1": 0.1, "end": 0.5}, end=1.0),
+    # 3. Violent dam break hitting the far wall and overturning (measured: 0.064, 6.5 m/s).
+    "dam_violent": tank_scene(column=(0.6, 0.8), tank=(1.0, 1.2), end=1.5),
+    # 3b. The same in 3D (measured: 0.028, 2.6 m/s).
+    "dam_violent_3d": {"dim": 3, "dx": 0.05, "end_time": 0.8,
+                       "fluid": [{"min": [0.0, 0.0, 0.0], "max": [0.3, 0.2, 0.3]}],
+                       "wall": [{"kind": "tank", "min": [0.0, 0.0, 0.0], "max": [0.8, 0.2, 0.5]}],
+                       "effects": {"gravity": {"kind": "uniform", "g": [0.0, 0.0, -G]},
+                                   "artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02}},
+                       "output": {"interval": 0.05}},
+    # 5. Stiff EOS c0 = 40 sqrt(g H) (measured: 0.017) and the soft default 10 u_max.
+    "stiff_eos": tank_scene(end=1.0, **{"physics.c0": 40 * math.sqrt(G * 0.6)}),
+    "soft_eos": tank_scene(end=1.0),
+    # 6. Adaptive dt at the largest CFL factor allowed, and a fixed dt just below the limit.
+    "cfl_max": tank_scene(end=1.0, **{"time.cfl": 0.25}),
+    "dt_fixed": tank_scene(end=1.0, **{"time.dt": 0.99 * 0.25 * 1.3 * 0.04 / (11 * math.sqrt(2 * G * 0.6))}),
+    # 7. A scene of four particles (measured: 0.03); fluid touching the gate and the
+    #    corners at t = 0 is in every gate case above; the one-particle column is below.
+    "few_particles": tank_scene(column=(0.08, 0.08), tank=(0.3, 0.3), end=1.0),
+    # 8. Low viscosity (alpha = 0.001) with density diffusion (measured: 0.036, 5.0 m/s).
+    "low_viscosity_diffusion": tank_scene(alpha=0.001, end=1.0, **{"effects.density_diffusion": {
+        "kind": "molteni_colagrossi", "delta": 0.1}}),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hard_case_keeps_invariants(name):
+    scene = CASES[name]
+    sim, rows = run_case(scene)
+    _bounds(scene, rows, sim)
+    sim.close()
+
+
+def test_single_column_one_particle_wide():
+    """A column one particle wide (10 particles) against the left wall collapses. Most of
+    each kernel support is empty, and the collapse gains 0.7% mechanical energy in its
+    first 0.1 s (measured, no guard corrections): the bound stated for this degenerate
+    case is 1%, not the suite's 0.5%."""
+    scene = tank_scene(column=(0.04, 0.4), tank=(0.6, 0.6), end=1.0)
+    sim, rows = run_case(scene)
+    _bounds(scene, rows, sim, energy_frac=0.01)
+    sim.close()
+
+
+def test_low_viscosity_without_diffusion_stays_finite():
+    """alpha = 0.001 without density diffusion: no blow-up, nothing lost (measured: density
+    error 0.16, max speed 7.1 m/s). Its mechanical energy is not bounded: pressure noise
+    gains about 6% of it over 1 s (measured), which is why the energy bound is stated with
+    dissipation on."""
+    scene = tank_scene(alpha=0.001, end=1.0)
+    sim, rows = run_case(scene)
+    _bounds(scene, rows, sim, energy=False)
+    sim.close()
+
+
+def test_droplet_without_walls():
+    """A square droplet flying with no walls and no gravity keeps its speed and shape."""
+    scene = {"dim": 2, "dx": 0.02, "end_time": 0.5, "domain": {"min": [-1.0, -1.0], "max": [2.0, 1.0]},
+             "fluid": [{"min": [0.0, 0.0], "max": [0.2, 0.2], "velocity": [1.0, 0.0], "pressure": "zero"}],
+             "effects": {"artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02}},
+             "output": {"interval": 0.05}}
+    sim, rows = run_case(scene)
+    _bounds(scene, rows, sim, max_density_error=0.05)
+    x = sim.state()["x"]
+    assert x[:, 0].mean() == pytest.approx(0.1 + 0.5 * 1.0, abs=1e-4)
+    sim.close()
+
+
+def _rest_scene(hold, diffusion):
+    extra = {"effects.density_diffusion": {"kind": "molteni_colagrossi", "delta": 0.1}} if diffusion else {}
+    s = tank_scene(column=(0.4, 0.2), tank=(0.4, 0.4), dx=0.02, end=hold * math.sqrt(0.2 / G), **extra)
+    s["output"] = {"interval": 0.1, "gauges": [0.2]}
+    return s
+
+
+def _check_rest(scene, rows, sim, speed_frac):
+    _bounds(scene, rows, sim, max_density_error=0.05)
+    vmax = max(d["max_speed"] for d in rows[1:])
+    assert vmax < speed_frac * math.sqrt(2 * G * 0.2), vmax
+    drift = max(abs(d["level_0"] - rows[0]["level_0"]) for d in rows)
+    assert drift < 0.5 * 0.02, drift
+
+
+def test_rest_stays_rest_short():
+    """Still water 0.2 m deep for 10 sqrt(H/g), no density diffusion (measured: max speed
+    0.015 m/s = 0.8% of sqrt(2 g H))."""
+    scene = _rest_scene(10, diffusion=False)
+    sim, rows = run_case(scene)
+    _check_rest(scene, rows, sim, 0.03)
+    sim.close()
+
+
+@pytest.mark.slow
+def test_long_rest_with_density_diffusion():
+    """4. Long rest: still water for 60 sqrt(H/g) with Molteni-Colagrossi diffusion: no
+    drift, no growing spurious currents (measured: max speed 0.033 m/s = 1.7% of
+    sqrt(2 g H)). Without diffusion the spurious currents grow after about 5 s to 0.2 m/s
+    (measured), a known weakness of plain continuity WCSPH reported in the notes."""
+    scene = _rest_scene(60, diffusion=True)
+    sim, rows = run_case(scene)
+    _check_rest(scene, rows, sim, 0.05)
+    sim.close()
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    dx=st.sampled_from([0.04, 0.05]),
+    width=st.floats(0.2, 0.6), height=st.floats(0.2, 0.6),
+    alpha=st.floats(0.01, 0.5),
+    cfl=st.floats(0.05, 0.25),
+    density=st.sampled_from(["continuity", "summation", "shepard"]),
+    momentum=st.sampled_from(["rho_squared", "rho_product"]),
+    opening=st.floats(0.0, 0.3),
+)
+def test_random_scenes_stay_finite(dx, width, height, alpha, cfl, density, momentum, opening):
+    """Randomised scenes within the valid ranges: no NaN, nothing lost, nothing inside a
+    wall or the gate over a short run (0.3 s)."""
+    gate = None
+    if opening > 0.05:
+        gate = GATE_LAW | {"t": [0.0, 0.1], "value": [0.0, opening]}
+    scene = tank_scene(dx=dx, column=(round(width / dx) * dx, round(height / dx) * dx), tank=(1.2, 0.8),
+                       alpha=alpha, end=0.3, gate=gate,
+                       **{"time.cfl": cfl, "physics.density": density, "physics.momentum": momentum})
+    sim, rows = run_case(scene)
+    for d in rows:
+        assert d["nonfinite"] == 0 and d["lost"] == 0 and d["inside_solid"] == 0, d
+    assert u_ref(scene) > 0
+    sim.close()
