@@ -82,7 +82,25 @@ def test_bench_effects_table_and_csv(tmp_path, capsys):
 
 
 def test_bench_modes(capsys):
-    assert cli.main(["bench"]) == 2
-    assert "not implemented here yet" in capsys.readouterr().err
     assert cli.main(["bench", "effect", "gate"]) == 2
     assert "unknown mode 'effect'" in capsys.readouterr().err
+
+
+def test_bench_throughput_small_case(tmp_path, capsys):
+    """`tisph bench --sizes` runs a case and reports its counts and the split of a step."""
+    code = cli.main(["bench", "--sizes", "2d:0.05", "--steps", "5", "--out", str(tmp_path)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "| 2d:0.05 | 400 |" in out
+    rows = list(csv.DictReader(open(tmp_path / "bench.csv")))
+    r = rows[0]
+    assert int(r["steps"]) == 5 and float(r["particle_steps_per_second"]) > 0
+    split = sum(float(r[k]) for k in ("neighbour_search_pct", "density_pct", "wall_pressure_pct", "forces_pct",
+                                      "integration_pct", "output_checks_pct"))
+    assert split == pytest.approx(100.0, abs=0.5)
+    assert float(r["mean_dt"]) > 0
+
+
+def test_bench_unknown_size(capsys):
+    assert cli.main(["bench", "--sizes", "huge"]) == 2
+    assert "--sizes: unknown case 'huge'" in capsys.readouterr().err

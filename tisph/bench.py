@@ -120,3 +120,139 @@ def write_csv(rows: list[dict], path: Path) -> None:
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     tmp.replace(path)
+
+
+# ---------------------------------------------------------------- throughput: `tisph bench`
+PHASES = {  # kernel name -> phase of the step
+    "build": "neighbour search",
+    "_compute_density": "density",
+    "_compute_wall_pressure": "wall pressure",
+    "_compute_forces": "forces",
+    "_predict": "integration",
+    "_correct": "integration",
+    "_diagnose": "output checks",
+    "_gather_probes": "output checks",
+}
+THROUGHPUT_FIELDS = ["case", "dim", "dx", "fluid_particles", "boundary_particles", "steps", "mean_dt",
+                     "compile_seconds", "wall_seconds", "ms_per_step", "particle_steps_per_second",
+                     "peak_rss_mb", "neighbour_search_pct", "density_pct", "wall_pressure_pct", "forces_pct",
+                     "integration_pct", "output_checks_pct"]
+G = 9.81
+
+
+def dam_break_2d(dx: float, end_time: float = 1.0) -> dict:
+    """The benchmark dam break: a square 1 m column in a 4 m x 2 m tank (issue 7), the
+    same case `tisph bench --peer splishsplash` builds for SPlisHSPlasH."""
+    return {"name": f"dam_break_2d_{dx:g}", "dim": 2, "dx": dx, "end_time": end_time,
+            "fluid": [{"min": [0.0, 0.0], "max": [1.0, 1.0]}],
+            "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": [4.0, 2.0]}],
+            "physics": {"c0": 10.0 * (2 * G * 1.0) ** 0.5},
+            "effects": {"gravity": {"kind": "uniform", "g": [0.0, -G]},
+                        "artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02}},
+            "output": {"interval": end_time}}
+
+
+def dam_break_3d(dx: float, end_time: float = 1.0) -> dict:
+    """A 3D dam break: a 0.5 m cube of water (z up) in a 1.6 m x 0.5 m x 1 m tank; about
+    125k fluid particles at dx = 1 cm."""
+    return {"name": f"dam_break_3d_{dx:g}", "dim": 3, "dx": dx, "end_time": end_time,
+            "fluid": [{"min": [0.0, 0.0, 0.0], "max": [0.5, 0.5, 0.5]}],
+            "wall": [{"kind": "tank", "min": [0.0, 0.0, 0.0], "max": [1.6, 0.5, 1.0]}],
+            "physics": {"c0": 10.0 * (2 * G * 0.5) ** 0.5},
+            "effects": {"gravity": {"kind": "uniform", "g": [0.0, 0.0, -G]},
+                        "artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02}},
+            "output": {"interval": end_time}}
+
+
+def default_cases(sizes: list[str] | None = None) -> list[tuple[str, object]]:
+    """(label, scene name or dict): the gate scene, the 2D dam break at 2, 1, 0.5 cm and the
+    3D dam break at 1 cm. `sizes` filters by label (e.g. ['gate', '2d:0.01'])."""
+    cases = [("gate", "gate")] + [(f"2d:{dx:g}", dam_break_2d(dx)) for dx in (0.02, 0.01, 0.005)]
+    cases.append(("3d:0.01", dam_break_3d(0.01)))
+    if sizes:
+        known = {label for label, _ in cases}
+        extra = [s for s in sizes if s not in known and not s.startswith(("2d:", "3d:"))]
+        if extra:
+            raise ValueError(f"--sizes: unknown case {extra[0]!r} (allowed: {', '.join(sorted(known))},"
+                             " or 2d:DX / 3d:DX for another spacing)")
+        out = []
+        for s in sizes:
+            if s in known:
+                out += [c for c in cases if c[0] == s]
+            else:
+                dim, _, dx = s.partition(":")
+                try:
+                    v = float(dx)
+                except ValueError:
+                    raise ValueError(f"--sizes: {s!r}: spacing must be a number") from None
+                out.append((s, (dam_break_2d if dim == "2d" else dam_break_3d)(v)))
+        cases = out
+    return cases
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_case(label: str, scene_spec, steps: int = 200, profile: bool = True) -> dict:
+    """Compile, warm up, then time `steps` steps of one case (ti.sync() before the clocks)."""
+    import taichi as ti
+
+    from .scene import load_scene
+    from .solver import Simulation
+
+    scene = load_scene(scene_spec) if isinstance(scene_spec, str) else from_dict(scene_spec, f"<bench {label}>")
+    t0 = time.perf_counter()
+    sim = Simulation(scene)
+    sim.warmup()
+    ti.sync()
+    compile_s = time.perf_counter() - t0
+    _time_steps(sim, min(20, steps))  # warm caches
+    t_sim0 = float(sim.clock[0])
+    if profile:
+        clear_kernel_records()
+    wall = _time_steps(sim, steps) * steps
+    sim.diagnostics()  # the output-time check, once per output interval in a run
+    phases = {}
+    if profile:
+        for name, ms in kernel_records():
+            base = re.sub(r"_c\d+_\d+_kernel_\d+_\w+$", "", name)
+            if base in PHASES:
+                phases[PHASES[base]] = phases.get(PHASES[base], 0.0) + ms
+    total = sum(phases.values()) or 1.0
+    row = {"case": label, "dim": scene.dim, "dx": scene.dx, "fluid_particles": sim.nf,
+           "boundary_particles": sim.N - sim.nf, "steps": steps,
+           "mean_dt": (float(sim.clock[0]) - t_sim0) / steps, "compile_seconds": compile_s,
+           "wall_seconds": wall, "ms_per_step": 1e3 * wall / steps,
+           "particle_steps_per_second": sim.nf * steps / wall, "peak_rss_mb": _peak_rss_mb()}
+    for phase in ("neighbour search", "density", "wall pressure", "forces", "integration", "output checks"):
+        row[phase.replace(" ", "_") + "_pct"] = 100.0 * phases.get(phase, 0.0) / total if profile else float("nan")
+    sim.close()
+    return row
+
+
+def throughput_markdown(rows: list[dict]) -> str:
+    lines = ["| case | fluid | boundary | steps | mean dt (s) | compile (s) | ms/step | fluid particle-steps/s |"
+             " peak RSS (MB) | neighbours | density | wall p | forces | integration | checks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['case']} | {r['fluid_particles']} | {r['boundary_particles']} | {r['steps']} | {r['mean_dt']:.3g}"
+            f" | {r['compile_seconds']:.2f} | {r['ms_per_step']:.3f} | {r['particle_steps_per_second'] / 1e6:.2f} M"
+            f" | {r['peak_rss_mb']:.0f} | {r['neighbour_search_pct']:.0f} % | {r['density_pct']:.0f} %"
+            f" | {r['wall_pressure_pct']:.0f} % | {r['forces_pct']:.0f} % | {r['integration_pct']:.0f} %"
+            f" | {r['output_checks_pct']:.1f} % |")
+    return "\n".join(lines)
+
+
+def write_rows(rows: list[dict], path: Path, fields: list[str]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    tmp.replace(path)

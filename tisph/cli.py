@@ -177,8 +177,7 @@ BENCH_MODES = ("effects",)
 def cmd_bench(args) -> int:
     """`tisph bench effects SCENE`: what each effect costs (tisph.bench)."""
     if args.mode is None:
-        raise UsageError("bench: the throughput benchmark (`tisph bench` with no mode) is not implemented here yet;"
-                         f" modes: {', '.join(BENCH_MODES)}")
+        return cmd_bench_throughput(args)
     if args.mode not in BENCH_MODES:
         raise UsageError(f"bench: unknown mode {args.mode!r} (allowed: {', '.join(BENCH_MODES)})")
     if args.scene is None:
@@ -199,6 +198,41 @@ def cmd_bench(args) -> int:
         path = Path(args.out) / "bench_effects.csv"
         bench.write_csv(rows, path)
         print(f"tisph: wrote {path}", file=sys.stderr)
+    return 0
+
+
+def cmd_bench_throughput(args) -> int:
+    """`tisph bench`: throughput of fixed scenes after warm-up, with the split of a step."""
+    from . import bench
+
+    if args.scene is not None:
+        raise UsageError(f"bench: unexpected argument {args.scene!r} (`tisph bench` takes --sizes)")
+    try:
+        cases = bench.default_cases(args.sizes.split(",") if args.sizes else None)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a folder")
+    arch = runtime.init(args.arch, kernel_profiler=runtime.ARCH_PROFILABLE.get(args.arch, False))
+    print(f"tisph bench: arch {arch} (asked for {args.arch}), {args.steps} timed steps per case", file=sys.stderr)
+    rows = []
+    for label, spec in cases:
+        print(f"tisph bench: {label} ...", file=sys.stderr, flush=True)
+        rows.append(bench.bench_case(label, spec, steps=args.steps, profile=runtime.is_cpu()))
+        if args.out is not None:
+            bench.write_rows(rows, Path(args.out) / "bench.csv", bench.THROUGHPUT_FIELDS)
+    table = bench.throughput_markdown(rows)
+    print(table)
+    if args.peer:
+        from . import peer
+
+        prows = bench.peer_comparison(rows, peer, sim_time=args.peer_time)
+        print()
+        print(bench.peer_markdown(prows))
+        table += "\n\n" + bench.peer_markdown(prows)
+    if args.out is not None:
+        (Path(args.out) / "bench.md").write_text(table + "\n")
+        print(f"tisph: wrote {Path(args.out) / 'bench.csv'} and bench.md", file=sys.stderr)
     return 0
 
 
@@ -244,14 +278,21 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_scenes)
 
     sp = sub.add_parser("bench", help="benchmarks: `bench effects SCENE` = the cost of each effect")
-    sp.add_argument("mode", nargs="?", default=None, help="effects (the throughput benchmark: not yet)")
+    sp.add_argument("mode", nargs="?", default=None, help="effects = the cost of each effect of SCENE;"
+                    " omitted = the throughput benchmark")
     sp.add_argument("scene", nargs="?", default=None, help="a scene file (.toml) or a built-in scene name")
     sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", default=[],
                     help="override a scene value (TOML syntax; repeatable)")
-    sp.add_argument("--steps", type=_positive_int, default=200, help="timed steps per variant and round (default 200)")
+    sp.add_argument("--steps", type=_positive_int, default=200, help="timed steps per case / variant and round (default 200)")
     sp.add_argument("--rounds", type=_positive_int, default=3, help="interleaved timing rounds (default 3)")
     sp.add_argument("--out", type=Path, default=None, help="folder for bench_effects.csv")
     sp.add_argument("--arch", choices=runtime.ARCH_CHOICES, default="cpu", help="Taichi backend (default cpu)")
+    sp.add_argument("--sizes", default=None, metavar="CASES",
+                    help="throughput cases, comma-separated: gate, 2d:0.02, 2d:0.01, 2d:0.005, 3d:0.01 (default all)")
+    sp.add_argument("--peer", choices=("splishsplash",), default=None,
+                    help="also run the 2D dam break cases in SPlisHSPlasH (own venv) and print the ratio")
+    sp.add_argument("--peer-time", type=_positive_float, default=0.2, metavar="T",
+                    help="simulated seconds of the peer comparison runs (default 0.2)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("schema", help="print the scene-format reference (Markdown)")

@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 
 ARCH_CHOICES = ("cpu", "gpu", "cuda", "vulkan", "metal")
+# Taichi's kernel profiler times kernels on these (tisph bench's split of a step).
+ARCH_PROFILABLE = {"cpu": True, "cuda": True}
 
 _state: dict = {"arch": None, "requested": None}
 
