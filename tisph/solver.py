@@ -95,9 +95,9 @@ class Simulation:
         self._live = {}
         vec = lambda: ti.Vector.field(self.dim, ti.f32)  # noqa: E731
         self.x, self.v, self.a, self.x0, self.v_prev = vec(), vec(), vec(), vec(), vec()
-        self.rho, self.p, self.drho, self.rho_prev = (ti.field(ti.f32) for _ in range(4))
+        self.rho, self.p, self.drho, self.rho_prev, self.p_rho2 = (ti.field(ti.f32) for _ in range(5))
         self.kind, self.body_id = ti.field(ti.i32), ti.field(ti.i32)
-        for f in (self.x, self.v, self.a, self.x0, self.v_prev, self.rho, self.p, self.drho, self.rho_prev,
+        for f in (self.x, self.v, self.a, self.x0, self.v_prev, self.rho, self.p, self.drho, self.rho_prev, self.p_rho2,
                   self.kind, self.body_id):
             fb.dense(ti.i, self.N).place(f)
         self.clock = ti.field(ti.f32)
@@ -272,6 +272,7 @@ class Simulation:
     def _start(self):
         """Bring the state at t = 0 in line: bodies placed, wall pressure, first forces."""
         self._end_step_bodies()
+        self._refresh_p_rho2()
         self.grid.build(self.x)
         if self.density_form != "continuity":
             self._compute_density()
@@ -356,7 +357,7 @@ class Simulation:
             if ti.static(self.density_form == "continuity"):
                 self.rho_prev[i] = self.rho[i]
                 self.rho[i] += 0.5 * dt * self.drho[i]
-                self.p[i] = self.eos(self.rho[i])
+                self._set_pressure(i, self.eos(self.rho[i]))
         if ti.static(self.n_bodies > 0):  # a scene without bodies compiles no body loop
             ti.loop_config(serialize=self.serial_light)
             for i in range(self.nbody0, self.N):
@@ -388,7 +389,7 @@ class Simulation:
             p = self.eos(self.rho[i])
             if ti.static(self.density_form == "summation"):
                 p = ti.max(p, 0.0)
-            self.p[i] = p
+            self._set_pressure(i, p)
 
     @ti.func
     def _wall_task(self, i, j, xij, r, ret: ti.template()):
@@ -417,8 +418,8 @@ class Simulation:
                 for d in ti.static(range(self.dim)):
                     s += ga[d] * acc[2 + d]
                 pw = ti.max((acc[0] + s) / acc[1], 0.0)
-            self.p[i] = pw
             self.rho[i] = self.eos_inverse(pw)
+            self._set_pressure(i, pw)
 
     @ti.func
     def pressure_coef(self, i, j, form: ti.template()):
@@ -426,13 +427,23 @@ class Simulation:
         (13) (p_i + p_j)/(rho_i rho_j) (rho_product); sigma = -p I. Walls take part with
         their Adami pressure unchanged (no tension clip: a one-sided wall force was measured
         to create up to 15% mechanical energy in a stiff-EOS impact)."""
-        pi = self.p[i]
         coef = 0.0
         if ti.static(form == "rho_squared"):
-            coef = pi / (self.rho[i] * self.rho[i]) + self.p[j] / (self.rho[j] * self.rho[j])
+            coef = self.p_rho2[i] + self.p_rho2[j]
         else:
-            coef = (pi + self.p[j]) / (self.rho[i] * self.rho[j])
+            coef = (self.p[i] + self.p[j]) / (self.rho[i] * self.rho[j])
         return coef
+
+    @ti.func
+    def _set_pressure(self, i, p):
+        """p_i, and p_i / rho_i^2 that the momentum eq. (14) reads for every pair."""
+        self.p[i] = p
+        self.p_rho2[i] = p / (self.rho[i] * self.rho[i])
+
+    @ti.kernel
+    def _refresh_p_rho2(self):
+        for i in range(self.N):
+            self.p_rho2[i] = self.p[i] / (self.rho[i] * self.rho[i])
 
     @ti.func
     def _force_task(self, i, j, xij, r, ret: ti.template()):
@@ -512,7 +523,7 @@ class Simulation:
             self.x[i] += 0.5 * dt * self._drift_velocity(i)
             if ti.static(self.density_form == "continuity"):
                 self.rho[i] = self.rho_prev[i] + dt * self.drho[i]
-                self.p[i] = self.eos(self.rho[i])
+                self._set_pressure(i, self.eos(self.rho[i]))
             for e in ti.static(self.fx_post_correct):
                 e.post_correct(self, i, dt)
             for _pass in ti.static(range(2)):
@@ -679,6 +690,7 @@ class Simulation:
         self.v.from_numpy(z["v"])
         self.rho.from_numpy(z["rho"])
         self.p.from_numpy(z["p"])
+        self._refresh_p_rho2()
         self._restore_step_state(z)
         self.guard.from_numpy(z["guard"])
         for k, f in enumerate(self.particle_fields[len(self._core_fields):]):
