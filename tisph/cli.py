@@ -92,6 +92,7 @@ def warnings(s) -> list[str]:
 
 def cmd_run(args) -> int:
     from .output import Progress, RunWriter
+    from .video import AtTimes, Periodic, check_video_args, run_events
 
     s = _load(args)
     until = args.until if args.until is not None else s.end_time
@@ -100,6 +101,11 @@ def cmd_run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
+    video = check_video_args(args.video, args.fps, args.size) if args.video else None
+    if args.plots:
+        from .plots import require_matplotlib, snapshot_times, write_plots
+
+        require_matplotlib()
     quiet = args.quiet
     t_compile = time.perf_counter()
     arch = runtime.init(args.arch)
@@ -109,6 +115,12 @@ def cmd_run(args) -> int:
 
     sim = Simulation(s)
     sim.warmup()
+    rec = None
+    if video:
+        from .video import FrameRecorder
+
+        rec = FrameRecorder(sim, *video, backend=args.renderer)
+        rec.warmup()
     compile_s = time.perf_counter() - t_compile
     writer = RunWriter(out, sim, snapshot_every=args.snapshots)
     prog = Progress(until, quiet=quiet)
@@ -119,10 +131,17 @@ def cmd_run(args) -> int:
         writer.write(sm)
         prog.update(sm.t, sm.steps)
 
+    events = [Periodic(s.output.interval, on_output, end=until)]
+    events += [rec.event()] if rec else []
+    events += [AtTimes(snapshot_times(until), writer.snapshot)] if args.plots else []
     try:
-        sim.run(until=until, on_output=on_output)
+        run_events(sim, until, events)
     except KeyboardInterrupt:
         status = "interrupted"
+    except BaseException:
+        if rec:
+            rec.close(ok=False)
+        raise
     wall = time.perf_counter() - t0
     prog.close()
     pps = sim.nf * sim.steps / wall if wall > 0 else 0.0
@@ -131,7 +150,26 @@ def cmd_run(args) -> int:
     writer.finish(status, summary)
     print(f"tisph: {status}: simulated {sim.t:.4g} s in {sim.steps} steps, wall {wall:.2f} s"
           f" (+ {compile_s:.2f} s compile), {pps / 1e6:.3g} M fluid particle-steps/s -> {out}")
+    if rec:
+        path = rec.close()
+        print(f"tisph: video {path}: {rec.summary()}")
+    if args.plots:
+        print(f"tisph: plots: {', '.join(str(p) for p in write_plots(out))}")
     return 130 if status == "interrupted" else 0
+
+
+def cmd_plot(args) -> int:
+    from .plots import write_plots
+
+    for p in write_plots(args.dir, args.out):
+        print(p)
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .viewer import view
+
+    return view(args.scene, args.set, arch=args.arch, size=args.size, max_frames=args.max_frames)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,7 +189,26 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--snapshots", type=_positive_float, default=None, metavar="DT",
                     help="write snapshots/NNNNNN.npz every DT seconds of simulated time")
     sp.add_argument("--quiet", action="store_true", help="no progress output")
+    sp.add_argument("--video", type=Path, default=None, metavar="FILE.mp4|FILE.gif",
+                    help="write a video, one frame every 1/fps of simulated time (no display needed)")
+    sp.add_argument("--fps", type=_positive_float, default=None, help="video frames per simulated second (default 30)")
+    sp.add_argument("--size", default=None, metavar="WxH", help="video size in pixels (default 1280x720, GIF 640x360)")
+    sp.add_argument("--renderer", choices=("auto", "kernel", "ggui"), default="auto",
+                    help="video renderer: Taichi kernels, GGUI offscreen (Vulkan), or auto (GGUI on a GPU arch)")
+    sp.add_argument("--plots", action="store_true", help="write the paper's figures into OUT/plots (needs matplotlib)")
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("view", help="open the live window (GGUI; needs a display)")
+    scene_args(sp)
+    sp.add_argument("--arch", choices=runtime.ARCH_CHOICES, default="cpu", help="Taichi backend (default cpu)")
+    sp.add_argument("--size", default="1280x720", metavar="WxH", help="window size in pixels")
+    sp.add_argument("--max-frames", type=int, default=None, help=argparse.SUPPRESS)
+    sp.set_defaults(func=cmd_view)
+
+    sp = sub.add_parser("plot", help="write the paper's figures (PNG) from a run folder")
+    sp.add_argument("dir", type=Path, help="the --out folder of `tisph run`")
+    sp.add_argument("--out", type=Path, default=None, help="where to write the PNG files (default DIR/plots)")
+    sp.set_defaults(func=cmd_plot)
 
     sp = sub.add_parser("check", help="validate a scene and print its derived quantities")
     scene_args(sp)

@@ -1,0 +1,196 @@
+"""The paper's figures as PNG files, from a run folder (series.csv, probes.csv, run.json,
+snapshots/*.npz). matplotlib is the `plot` extra and is imported only here, when called.
+
+- energy.png: kinetic energy vs t with the gate opening on a second axis (paper Figs. 10-11)
+- displacements.png: UX, UY of the tracked particles vs t (Figs. 6-7)
+- coordinates.png: X, Y of the tracked particles vs t (Figs. 8-9)
+- levels.png: water level at each gauge vs t
+- particles.png: the particles coloured by speed with the velocity field at up to four
+  times (Fig. 4), from the snapshots
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .cli import UsageError
+
+SNAPSHOT_FRACTIONS = (0.05, 0.15, 0.3, 1.0)  # of the run's end time, for particles.png
+
+
+def snapshot_times(until: float) -> list[float]:
+    """Times at which `tisph run --plots` writes the snapshots particles.png shows (for the
+    gate scene's 6 s: 0.3 s gate open, 0.9 s flowing, 1.8 s closed, 6 s at rest)."""
+    return [f * until for f in SNAPSHOT_FRACTIONS]
+
+
+def require_matplotlib():
+    """matplotlib.pyplot with the Agg backend, or a UsageError naming the extra."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise UsageError('plots need matplotlib, which is not installed: pip install -e ".[plot]"') from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def _dim_axes(meta: dict) -> tuple[int, str]:
+    dim = int(meta.get("scene", {}).get("dim", 2))
+    return dim, "xyz"[:dim]
+
+
+def write_plots(run_dir, out_dir=None) -> list[Path]:
+    """Write the figures of the run in `run_dir` into `out_dir` (default run_dir/plots);
+    return the files written. Figures whose data is missing are skipped."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "series.csv").is_file():
+        raise UsageError(f"{run_dir}: no series.csv here (is it the --out folder of `tisph run`?)")
+    plt = require_matplotlib()
+    out = Path(out_dir) if out_dir is not None else run_dir / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+    dim, axes = _dim_axes(meta)
+    series = _read_csv(run_dir / "series.csv")
+    if not series:
+        raise UsageError(f"{run_dir / 'series.csv'}: no rows")
+    per_depth = " per m depth" if dim == 2 else ""
+    written = []
+
+    def save(fig, name):
+        path = out / name
+        tmp = path.with_name(path.stem + ".part.png")
+        fig.savefig(tmp, dpi=120)
+        plt.close(fig)
+        tmp.replace(path)
+        written.append(path)
+
+    t = series["t"]
+    # energy and gate law (Figs. 10-11)
+    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
+    ax.plot(t, series["kinetic_energy"], color="tab:blue", label="kinetic energy")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"kinetic energy (J{per_depth})", color="tab:blue")
+    ax.grid(alpha=0.3)
+    if "gate_opening" in series:
+        ax2 = ax.twinx()
+        ax2.plot(t, series["gate_opening"], color="tab:red", ls="--", label="gate opening")
+        ax2.set_ylabel("gate opening (m)", color="tab:red")
+        ax2.set_ylim(bottom=0)
+    ax.set_title("Water kinetic energy and gate law")
+    save(fig, "energy.png")
+
+    # water levels
+    levels = sorted(k for k in series if k.startswith("level_"))
+    if levels:
+        gauges = meta.get("scene", {}).get("output", {}).get("gauges", [])
+        fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
+        for k in levels:
+            i = int(k.split("_")[1])
+            where = gauges[i] if i < len(gauges) else "?"
+            ax.plot(t, series[k], label=f"gauge {i} at {axes[:dim - 1]} = {where} m")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("water level (m)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title("Water levels at the gauges")
+        save(fig, "levels.png")
+
+    # tracked particles (Figs. 6-9)
+    probes = _read_csv(run_dir / "probes.csv") if (run_dir / "probes.csv").is_file() else {}
+    if probes:
+        ids = sorted(set(probes["id"].astype(int)))
+        for name, prefix, title in (("displacements.png", "u", "Displacement"), ("coordinates.png", "", "Coordinate")):
+            fig, axs = plt.subplots(1, dim, figsize=(4 * dim, 3.6), layout="constrained", squeeze=False)
+            for d, a in enumerate(axes):
+                ax = axs[0, d]
+                for pid in ids:
+                    sel = probes["id"].astype(int) == pid
+                    ax.plot(probes["t"][sel], probes[f"{prefix}{a}"][sel], label=f"particle {pid}")
+                ax.set_xlabel("t (s)")
+                ax.set_ylabel(f"{prefix.upper()}{a.upper()} (m)")
+                ax.set_title(f"{title} {prefix.upper()}{a.upper()}")
+                ax.grid(alpha=0.3)
+                ax.legend()
+            save(fig, name)
+
+    snaps = sorted((run_dir / "snapshots").glob("*.npz")) if (run_dir / "snapshots").is_dir() else []
+    if snaps:
+        save(_particles_figure(plt, snaps, meta, dim), "particles.png")
+    return written
+
+
+def _pick_snapshots(snaps: list[Path], n: int = 4) -> list[tuple[float, Path]]:
+    times = [(float(np.load(p)["t"]), p) for p in snaps]
+    times.sort()
+    if len(times) <= n:
+        return times
+    end = times[-1][0]
+    picked = []
+    for f in SNAPSHOT_FRACTIONS:
+        best = min(times, key=lambda tp: abs(tp[0] - f * end))
+        if best not in picked:
+            picked.append(best)
+    return picked
+
+
+def _particles_figure(plt, snaps, meta, dim):
+    """Fig. 4: fluid particles coloured by speed (fixed range 0..u_max), walls and bodies in
+    grey, and the velocity field averaged on a coarse grid (cells of 4 dx)."""
+    from matplotlib.colors import ListedColormap
+
+    from .render import load_colormap
+
+    picked = _pick_snapshots(snaps)
+    scene = meta.get("scene", {})
+    u_max = float(scene.get("derived", {}).get("u_max", 0.0)) or None
+    dx = float(scene.get("dx", 0.02))
+    cmap = ListedColormap(load_colormap("deep"), name="tisph-deep")
+    n = len(picked)
+    cols = min(2, n)
+    rows = (n + cols - 1) // cols
+    fig, axs = plt.subplots(rows, cols, figsize=(6.5 * cols, 3.6 * rows), layout="constrained", squeeze=False)
+    hz = 0 if dim == 1 else dim - 1  # vertical axis; 3D shows the x-z side view
+    sc = None
+    for ax, (t, p) in zip(axs.flat, picked):
+        z = np.load(p)
+        x, v, kind = z["x"], z["v"], z["kind"]
+        fl = kind == 0
+        ax.scatter(x[~fl, 0], x[~fl, hz] if dim > 1 else 0 * x[~fl, 0], s=2, c="0.6", marker="s", lw=0)
+        speed = np.linalg.norm(v[fl], axis=1)
+        sc = ax.scatter(x[fl, 0], x[fl, hz] if dim > 1 else 0 * x[fl, 0], s=3, c=speed, cmap=cmap, vmin=0,
+                        vmax=u_max or max(float(speed.max()), 1e-6), lw=0)
+        if dim > 1 and fl.any():
+            cell = 4 * dx
+            ij = np.floor(np.stack([x[fl, 0], x[fl, hz]], 1) / cell).astype(int)
+            keys, inv = np.unique(ij, axis=0, return_inverse=True)
+            inv = inv.ravel()
+            cnt = np.bincount(inv)
+            mean = np.stack([np.bincount(inv, v[fl, 0]), np.bincount(inv, v[fl, hz])], 1) / cnt[:, None]
+            ok = cnt >= 3
+            centre = (keys[ok] + 0.5) * cell
+            ax.quiver(centre[:, 0], centre[:, 1], mean[ok, 0], mean[ok, 1], angles="xy", color="k", width=0.002,
+                      scale=40, scale_units="width")
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {t:.2f} s")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel(f"{'xyz'[hz]} (m)")
+    for ax in list(axs.flat)[n:]:
+        ax.set_visible(False)
+    if sc is not None:
+        fig.colorbar(sc, ax=axs, label="speed (m/s)", shrink=0.8)
+    fig.suptitle("Particles coloured by speed, with the mean velocity on cells of 4 dx")
+    return fig

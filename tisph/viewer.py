@@ -1,0 +1,288 @@
+"""`tisph view SCENE`: the live GGUI window.
+
+The window draws the picture of `render.GGUIRenderer` (particles coloured by speed,
+pressure or density error with a fixed range, colour bar, walls and the gate where the
+law puts them, time stamp), advances several solver steps per frame, and shows a HUD and
+a panel of live parameters (Dear ImGui through GGUI).
+
+Keys: Space pause/resume, n one step, r reset, c cycle the colour field, s screenshot
+(PNG in the folder tisph was started from), h HUD on/off, Up/Down (or the panel's + / -)
+more/fewer steps per frame, Esc or q quit. 3D: drag with the left mouse button to orbit,
+with the right one to zoom. GGUI 1.7 reports letters, arrows and a few named keys only,
+so '+' and '-' cannot be read from the keyboard.
+
+GGUI ends the process when it cannot open a window; `view()` therefore checks for a
+display first and says what to do instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+from . import runtime
+from .cli import UsageError
+
+NO_DISPLAY = ("no display: the live window needs one (DISPLAY or WAYLAND_DISPLAY is not set);"
+              " without a display, make a video instead: tisph run SCENE --video out.mp4")
+SUBSTEP_CHOICES = (1, 2, 3, 5, 8, 12, 20, 30, 50, 80, 120, 200)
+FRAME_BUDGET_S = 1.0 / 30.0  # physics time per frame that auto substeps aim at
+
+
+def display_problem() -> str | None:
+    """Why a window cannot open here, or None. On X11 a local display's socket must exist
+    (GLFW would otherwise end the process)."""
+    if sys.platform in ("darwin", "win32"):
+        return None
+    disp, wayland = os.environ.get("DISPLAY", ""), os.environ.get("WAYLAND_DISPLAY", "")
+    if not disp and not wayland:
+        return NO_DISPLAY
+    m = re.fullmatch(r":(\d+)(\.\d+)?", disp)
+    if m and not wayland and not Path(f"/tmp/.X11-unix/X{m.group(1)}").exists():
+        return (f"no display: DISPLAY={disp} but no X server listens there;"
+                " without a display, make a video instead: tisph run SCENE --video out.mp4")
+    return None
+
+
+def view(scene_name, overrides=(), arch: str = "cpu", size: str = "1280x720", max_frames: int | None = None,
+         max_steps: int | None = None, until: float | None = None) -> int:
+    """Open the live window on a scene; returns the exit code. Stops by itself after
+    max_frames frames, max_steps steps or simulated time `until` when given (tests, demos)."""
+    from .scene import load_scene
+    from .video import parse_size
+
+    w, h = parse_size(size)
+    scene = load_scene(scene_name, list(overrides or []))
+    why = display_problem()
+    if why:
+        raise UsageError(why)
+    runtime.init(arch)
+    from .render import ggui_available
+
+    ok, reason = ggui_available()
+    if not ok:
+        raise UsageError(f"the live window needs GGUI with Vulkan ({reason}); without it, make a video instead:"
+                         f" tisph run {scene.name} --video out.mp4")
+    v = Viewer(scene, w, h)
+    try:
+        v.loop(max_frames=max_frames, max_steps=max_steps, until=until)
+    finally:
+        v.close()
+    return 0
+
+
+class Viewer:
+    """State of the live window: simulation, painter, controls, HUD."""
+
+    def __init__(self, scene, width: int, height: int, start_dir: Path | None = None):
+        import taichi as ti
+
+        from .render import FIELDS, ggui_cwd
+
+        self.ti = ti
+        self.scene = scene
+        self.W, self.H = width, height
+        self.start_dir = Path(start_dir or os.getcwd()).resolve()
+        self.fields = FIELDS
+        self.field = "speed"
+        self.paused = False
+        self.hud = True
+        self.auto = True
+        self.substeps = 5
+        self.live = {}
+        self.shots = 0
+        self.message = ""
+        self._cwd = ggui_cwd()
+        self._cwd.__enter__()  # imgui.ini goes to tisph's cache folder, not the user's
+        self.window = ti.ui.Window(f"tisph: {scene.name}", (width, height), vsync=False)
+        self.gui = self.window.get_gui()
+        self.sim = None
+        self.painter = None
+        self._build()
+        if scene.dim == 3:
+            self.orbit = [math.radians(-60.0), math.radians(25.0), 0.0]  # azimuth, elevation, zoom (log)
+            self._drag = None
+        self.rate = 0.0
+
+    # -- simulation
+    def _build(self):
+        from .render import GGUIRenderer
+        from .solver import Simulation
+
+        if self.painter is not None:
+            self.painter.close()
+        if self.sim is not None:
+            self.sim.close()
+        self.sim = Simulation(self.scene)
+        for k, val in self.live.items():
+            self.sim.set_live(k, val)
+        self.live = {k: self.sim.get_live(k) for k in self.sim.live_parameters()}
+        self.sim.warmup()
+        self.painter = GGUIRenderer(self.sim, self.W, self.H, self.field, window=self.window)
+        self.steps_total = 0
+
+    def reset(self):
+        self._build()
+        self.message = "reset"
+
+    def advance(self, steps: int) -> int:
+        """About `steps` solver steps: advance_to(t + steps * dt), landing exactly."""
+        from .solver import DT_NEXT
+
+        dt = float(self.sim.clock[DT_NEXT])  # the step the solver will take next
+        taken = self.sim.advance_to(self.sim.t + steps * dt)
+        self.steps_total += taken
+        return taken
+
+    # -- controls
+    def _more(self, sign: int):
+        self.auto = False
+        i = min(range(len(SUBSTEP_CHOICES)), key=lambda k: abs(SUBSTEP_CHOICES[k] - self.substeps))
+        self.substeps = SUBSTEP_CHOICES[max(0, min(len(SUBSTEP_CHOICES) - 1, i + sign))]
+
+    def cycle_field(self):
+        self.field = self.fields[(self.fields.index(self.field) + 1) % len(self.fields)]
+        self.painter.set_field(self.field)
+
+    def screenshot_path(self) -> Path:
+        while True:
+            p = self.start_dir / f"tisph_{self.scene.name}_{self.sim.t:07.3f}s{'_%d' % self.shots if self.shots else ''}.png"
+            self.shots += 1
+            if not p.exists():
+                return p
+
+    def handle_keys(self) -> bool:
+        """Apply pressed keys; False when the user quits."""
+        ti = self.ti
+        for e in self.window.get_events(ti.ui.PRESS):
+            k = e.key
+            if k in (ti.ui.ESCAPE, "q"):
+                return False
+            if k == ti.ui.SPACE:
+                self.paused = not self.paused
+            elif k == "n":
+                self.paused = True
+                self.advance(1)
+            elif k == "r":
+                self.reset()
+            elif k == "c":
+                self.cycle_field()
+            elif k == "s":
+                self._shot = True
+            elif k == "h":
+                self.hud = not self.hud
+            elif k == ti.ui.UP:
+                self._more(+1)
+            elif k == ti.ui.DOWN:
+                self._more(-1)
+        return True
+
+    def _orbit_camera(self):
+        """3D: perspective camera orbiting the scene's centre (left drag turns, right drag zooms)."""
+        import numpy as np
+
+        ti, L, p = self.ti, self.painter.layout, self.painter
+        cur = self.window.get_cursor_pos()
+        lmb, rmb = self.window.is_pressed(ti.ui.LMB), self.window.is_pressed(ti.ui.RMB)
+        if (lmb or rmb) and self._drag is not None:
+            dx, dy = cur[0] - self._drag[0], cur[1] - self._drag[1]
+            if lmb:
+                self.orbit[0] -= 3.0 * dx
+                self.orbit[1] = min(1.45, max(-1.45, self.orbit[1] - 3.0 * dy))
+            else:
+                self.orbit[2] = min(2.0, max(-2.0, self.orbit[2] + 2.0 * dy))
+        self._drag = cur if (lmb or rmb) else None
+        az, el, zoom = self.orbit
+        radius = 0.5 * float(np.linalg.norm(L.view_span))
+        dist = 2.2 * radius * math.exp(zoom) / math.tan(math.radians(22.5))
+        d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        eye = L.centre + dist * d
+        cam = p.camera
+        cam.projection_mode(ti.ui.ProjectionMode.Perspective)
+        cam.position(*eye)
+        cam.lookat(*L.centre)
+        cam.up(0.0, 0.0, 1.0)
+        cam.fov(45.0)
+        cam.z_near(0.01 * dist)
+        cam.z_far(10.0 * dist)
+        p.scene_eye = eye
+        p.sphere_radius = 0.5 * self.sim.dx
+
+    def draw_hud(self, d: dict):
+        g = self.gui
+        with g.sub_window("tisph", 0.01, 0.06, 0.34, 0.20):
+            g.text(f"t = {self.sim.t:.3f} s   dt = {d['dt']:.2e} s")
+            g.text(f"{self.rate:,.0f} steps/s   {self.substeps} steps/frame{' (auto)' if self.auto else ''}")
+            g.text(f"{self.sim.nf} fluid particles ({self.sim.N} in all)")
+            g.text(f"max speed {d['max_speed']:.3f} m/s   max |rho/rho0 - 1| {100 * d['max_density_error']:.2f} %")
+            if "gate_opening" in d:
+                g.text(f"gate opening {d['gate_opening']:.4f} m")
+            g.text(f"colour: {self.field}" + ("   PAUSED" if self.paused else "") +
+                   (f"   {self.message}" if self.message else ""))
+        with g.sub_window("controls", 0.50, 0.06, 0.34, 0.27):
+            for name, label, lo, hi in (("body.speed", "gate speed factor", 0.0, 3.0),
+                                        ("artificial_viscosity.alpha", "viscosity alpha", 0.0, 0.5)):
+                if name in self.live:
+                    new = g.slider_float(label, self.live[name], lo, hi)
+                    if new != self.live[name]:
+                        self.live[name] = new
+                        self.sim.set_live(name, new)
+            if g.button("pause / resume (Space)"):
+                self.paused = not self.paused
+            if g.button("reset (r)"):
+                self.reset()
+            if g.button("colour field (c)"):
+                self.cycle_field()
+            if g.button("+ steps per frame (Up)"):
+                self._more(+1)
+            if g.button("- steps per frame (Down)"):
+                self._more(-1)
+            self.auto = g.checkbox("auto steps per frame", self.auto)
+
+    def loop(self, max_frames=None, max_steps=None, until=None):
+        frames = 0
+        window = self.window
+        t_rate, n_rate = time.perf_counter(), 0
+        while window.running:
+            self._shot = False
+            if not self.handle_keys():
+                break
+            if not self.paused:
+                t0 = time.perf_counter()
+                n_rate += self.advance(self.substeps)
+                spent = time.perf_counter() - t0
+                if self.auto and spent > 0:
+                    per = spent / max(1, self.substeps)
+                    self.substeps = max(1, min(SUBSTEP_CHOICES[-1], int(FRAME_BUDGET_S / per)))
+            now = time.perf_counter()
+            if now - t_rate >= 0.5:
+                self.rate, t_rate, n_rate = n_rate / (now - t_rate), now, 0
+            if self.scene.dim == 3:
+                self._orbit_camera()
+            self.painter.draw()
+            if self.hud:
+                self.draw_hud(self.sim.diagnostics())
+            if self._shot:
+                path = self.screenshot_path()
+                window.save_image(str(path))
+                self.message = f"saved {path.name}"
+                print(f"tisph: screenshot {path}", file=sys.stderr)
+            window.show()
+            frames += 1
+            if ((max_frames is not None and frames >= max_frames) or (max_steps is not None and self.steps_total >= max_steps)
+                    or (until is not None and self.sim.t >= until - 1e-9)):
+                break
+
+    def close(self):
+        try:
+            if self.painter is not None:
+                self.painter.close()
+            if self.sim is not None:
+                self.sim.close()
+            self.window.destroy()
+        finally:
+            self._cwd.__exit__(None, None, None)
