@@ -163,15 +163,18 @@ def _particles_figure(plt, snaps, meta, dim):
     cols = min(2, n)
     rows = (n + cols - 1) // cols
     fig, axs = plt.subplots(rows, cols, figsize=(6.5 * cols, 3.6 * rows), layout="constrained", squeeze=False)
+    lo, hi = np.asarray(scene.get("domain", {}).get("min", [0, 0])), np.asarray(scene.get("domain", {}).get("max", [1, 1]))
+    pt_per_m = 0.85 * 6.0 * 72 / max(float(hi[0] - lo[0]), 1e-9)
+    s_fluid = max(1.0, (0.9 * dx * pt_per_m) ** 2)  # marker area (pt^2): a disc about dx across
     hz = 0 if dim == 1 else dim - 1  # vertical axis; 3D shows the x-z side view
     sc = None
     for ax, (t, p) in zip(axs.flat, picked):
         z = np.load(p)
         x, v, kind = z["x"], z["v"], z["kind"]
         fl = kind == 0
-        ax.scatter(x[~fl, 0], x[~fl, hz] if dim > 1 else 0 * x[~fl, 0], s=2, c="0.6", marker="s", lw=0)
+        ax.scatter(x[~fl, 0], x[~fl, hz] if dim > 1 else 0 * x[~fl, 0], s=0.5 * s_fluid, c="0.6", marker="s", lw=0)
         speed = np.linalg.norm(v[fl], axis=1)
-        sc = ax.scatter(x[fl, 0], x[fl, hz] if dim > 1 else 0 * x[fl, 0], s=3, c=speed, cmap=cmap, vmin=0,
+        sc = ax.scatter(x[fl, 0], x[fl, hz] if dim > 1 else 0 * x[fl, 0], s=s_fluid, c=speed, cmap=cmap, vmin=0,
                         vmax=u_max or max(float(speed.max()), 1e-6), lw=0)
         if dim > 1 and fl.any():
             cell = 4 * dx

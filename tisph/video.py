@@ -53,7 +53,7 @@ def check_video_args(path, fps: float | None, size: str | None) -> tuple[Path, f
 
 
 class VideoWriter:
-    """Streams (H, W, 3) uint8 frames to `path` (.mp4: H.264 yuv420p, crf 20; .gif: a
+    """Streams (H, W, 3) uint8 frames to `path` (.mp4: H.264 yuv420p, crf 23; .gif: a
     palette per frame). `close()` publishes the file; `abort()` removes it."""
 
     def __init__(self, path, fps: float, size: tuple[int, int]):
@@ -72,7 +72,7 @@ class VideoWriter:
                        "[b][p]paletteuse=new=1:dither=none", "-f", "gif"])
         else:
             kw = dict(codec="libx264", pix_fmt_out="yuv420p", quality=None,
-                      output_params=["-crf", "20", "-preset", "medium", "-movflags", "+faststart", "-f", "mp4"])
+                      output_params=["-crf", "23", "-preset", "medium", "-movflags", "+faststart", "-f", "mp4"])
         self._gen = imageio_ffmpeg.write_frames(str(self.part), self.size, fps=self.fps, pix_fmt_in="rgb24",
                                                 macro_block_size=1, ffmpeg_log_level="error", **kw)
         self._gen.send(None)

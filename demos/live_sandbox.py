@@ -1,0 +1,36 @@
+"""Open the live window on a scene (GGUI): the same as `tisph view SCENE`.
+
+    python demos/live_sandbox.py [--scene gate] [--until T | --max-steps N]
+
+Space pauses, n steps, r resets, c cycles speed / pressure / density error, s saves a
+screenshot, h hides the HUD, Up/Down change the steps per frame, Esc or q quits; the panel
+changes the gate's speed factor and the viscosity alpha live. Without a display it says so
+in one line and exits with code 2 (make a video with demos/export_video.py instead).
+Runs until closed; with --until or --max-steps it closes by itself (tests use that).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from tisph import cli, viewer  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scene", default="gate")
+    p.add_argument("--until", type=float, default=None, help="close after this simulated time")
+    p.add_argument("--max-steps", type=int, default=None, help="close after about N solver steps")
+    p.add_argument("--size", default="1280x720")
+    args = p.parse_args(argv)
+    try:
+        return viewer.view(args.scene, arch="cpu", size=args.size, max_steps=args.max_steps, until=args.until)
+    except cli.UsageError as e:
+        print(f"tisph: error: {e}", file=sys.stderr)
+        return cli.EXIT_USAGE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
