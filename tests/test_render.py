@@ -200,3 +200,24 @@ def test_ggui_probe_without_vulkan_falls_back_to_the_kernel_renderer():
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "GGUI False" in res.stdout and "RENDERER KernelRenderer" in res.stdout
+
+
+def test_ggui_renderer_3d_puts_the_sphere_where_the_kernels_do(tmp_path, monkeypatch):
+    """The orthographic GGUI camera matches Layout's projection (not flipped or mirrored)."""
+    _ggui_or_skip()
+    monkeypatch.chdir(tmp_path)
+    sim = make_sim(str(SCENES / "render_probe_3d.toml"))
+    r = render.GGUIRenderer(sim, 320, 192)
+    img = r.render()
+    r.close()
+    sim.close()
+    bg = _rgb8(render.BACKGROUND)
+    x0 = np.array([0.55, 0.25, 0.35])  # the particle's centre (the fluid block's only lattice point)
+    px, py = np.floor(r.layout.world_to_pixel(x0)[0]).astype(int)
+    assert np.abs(img[py, px].astype(int) - bg).max() > 40  # the sphere is there
+    # and only there: mirrored in y, the sphere's pixel would be background
+    rad = int(r.layout.radius_px) + 2
+    pic = img[r.layout.pic[1]:r.layout.pic[3], r.layout.pic[0]:r.layout.pic[2]].astype(int)
+    fg = np.argwhere((np.abs(pic - bg).max(-1) > 40) & (np.abs(pic - _rgb8(render.BODY)).max(-1) > 40))
+    centre = fg.mean(axis=0) + [r.layout.pic[1], r.layout.pic[0]]
+    assert abs(centre[0] - py) <= rad and abs(centre[1] - px) <= rad

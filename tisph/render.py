@@ -211,7 +211,7 @@ class Layout:
     def overlay(self, cf: ColourField, t: float | None):
         """(rects, text): rects as (x0, y0, x1, y1, r, g, b); text as font items."""
         s, (bx0, by0, bx1, by1) = self.scale, self.bar
-        lw = max(1, s // 2 + 0)
+        lw = max(1, s // 2)  # line width
         rects = [(bx0 - lw, by0 - lw, bx1 + lw, by0, *INK), (bx0 - lw, by1, bx1 + lw, by1 + lw, *INK),
                  (bx0 - lw, by0, bx0, by1, *INK), (bx1, by0, bx1 + lw, by1, *INK)]
         text = font.layout(cf.label, *self.title_xy, s)
@@ -221,9 +221,9 @@ class Layout:
         for v in ticks:
             y = by1 - (v - lo) / (hi - lo) * (by1 - by0)
             yi = int(round(y))
-            rects.append((bx1, yi - lw // 2 - (lw % 2 == 0) * 0, bx1 + 3 * s, yi - lw // 2 + lw, *INK))
+            rects.append((bx1, yi - lw // 2, bx1 + 3 * s, yi - lw // 2 + lw, *INK))
             label = tick_label(v, step)
-            text += font.layout(label, bx1 + 4 * s + 2, yi - (font.HEIGHT * s) // 2, s)
+            text += font.layout(label, bx1 + 6 * s + 1, yi - (font.HEIGHT * s) // 2, s)  # gap: a tick is no minus
         if t is not None:
             text += font.layout(f"t = {t:.2f} s", self.margin, self.margin, s)
         return rects, text

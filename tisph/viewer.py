@@ -198,7 +198,7 @@ class Viewer:
         self._drag = cur if (lmb or rmb) else None
         az, el, zoom = self.orbit
         radius = 0.5 * float(np.linalg.norm(L.view_span))
-        dist = 2.2 * radius * math.exp(zoom) / math.tan(math.radians(22.5))
+        dist = 1.2 * radius * math.exp(zoom) / math.tan(math.radians(22.5))
         d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         eye = L.centre + dist * d
         cam = p.camera
@@ -223,10 +223,10 @@ class Viewer:
                 g.text(f"gate opening {d['gate_opening']:.4f} m")
             g.text(f"colour: {self.field}" + ("   PAUSED" if self.paused else "") +
                    (f"   {self.message}" if self.message else ""))
-        with g.sub_window("controls", 0.50, 0.06, 0.34, 0.27):
+        with g.sub_window("controls", 0.50, 0.06, 0.34, 0.33):
             for name, label, lo, hi in (("body.speed", "gate speed factor", 0.0, 3.0),
                                         ("artificial_viscosity.alpha", "viscosity alpha", 0.0, 0.5)):
-                if name in self.live:
+                if name in self.live and (name != "body.speed" or self.sim.n_bodies):
                     new = g.slider_float(label, self.live[name], lo, hi)
                     if new != self.live[name]:
                         self.live[name] = new
