@@ -221,3 +221,16 @@ def test_ggui_renderer_3d_puts_the_sphere_where_the_kernels_do(tmp_path, monkeyp
     fg = np.argwhere((np.abs(pic - bg).max(-1) > 40) & (np.abs(pic - _rgb8(render.BODY)).max(-1) > 40))
     centre = fg.mean(axis=0) + [r.layout.pic[1], r.layout.pic[0]]
     assert abs(centre[0] - py) <= rad and abs(centre[1] - px) <= rad
+
+
+def test_ggui_window_left_open_at_exit_keeps_imgui_ini_out_of_the_cwd(tmp_path):
+    _ggui_or_skip()
+    code = (
+        "import tisph; tisph.init('cpu'); from tisph import render;"
+        f"sim = tisph.Simulation(tisph.load_scene({str(SCENES / 'render_probe.toml')!r}));"
+        "r = render.GGUIRenderer(sim, 160, 96); r.render()"  # no close(): the window lives to the exit
+    )
+    env = dict(__import__("os").environ, PYTHONPATH=str(ROOT))
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -66,6 +66,9 @@ def xvfb():
         if os.path.exists(f"/tmp/.X11-unix/X{num}"):
             break
         time.sleep(0.05)
+    else:
+        proc.terminate()
+        pytest.skip("Xvfb did not start")
     yield f":{num}"
     proc.terminate()
     proc.wait(timeout=10)

@@ -61,8 +61,10 @@ def colour_fields(scene) -> dict[str, ColourField]:
     `scene.derived.u_max`), pressure 0..rho0 |g| H (hydrostatic at the bottom of the
     tallest column), density error |rho/rho0 - 1| within +-1 %."""
     d = scene.derived
-    g = float(np.linalg.norm(scene.gravity))
-    H = d.u_max ** 2 / (2 * g) if g > 0 else 0.0
+    gv = np.array(scene.gravity, dtype=float)
+    g = float(np.linalg.norm(gv))
+    # tallest water column along gravity, as for u_max in scene.py
+    H = max(float(np.abs(np.subtract(f.max, f.min)) @ np.abs(gv)) / g for f in scene.fluids) if g > 0 else 0.0
     p_ref = scene.physics.rho0 * max(g * H, 0.5 * d.u_max ** 2, 1e-3)
     kpa = p_ref >= 2000.0
     return {
@@ -170,7 +172,7 @@ class Layout:
             span = np.array([u.max() - u.min(), v.max() - v.min()])
             mid = np.array([0.5 * (u.max() + u.min()), 0.5 * (v.max() + v.min())])
         else:
-            span = np.array([hi[0] - lo[0], (hi[1] - lo[1]) if self.dim == 2 else hi[1] - lo[1]])
+            span = np.array([hi[0] - lo[0], hi[1] - lo[1]])
             mid = 0.5 * np.array([lo[0] + hi[0], lo[1] + hi[1]])
             self.depth_range = (0.0, 1.0)
         x0, y0, x1, y1 = self.pic
@@ -224,9 +226,11 @@ class Layout:
             rects.append((bx1, yi - lw // 2, bx1 + 3 * s, yi - lw // 2 + lw, *INK))
             label = tick_label(v, step)
             text += font.layout(label, bx1 + 6 * s + 1, yi - (font.HEIGHT * s) // 2, s)  # gap: a tick is no minus
-        if t is not None:
-            text += font.layout(f"t = {t:.2f} s", self.margin, self.margin, s)
-        return rects, text
+        return rects, text + self.time_stamp(t)
+
+    def time_stamp(self, t: float | None) -> list:
+        """Font items of 't = 1.23 s' at the top left (none for t None)."""
+        return [] if t is None else font.layout(f"t = {t:.2f} s", self.margin, self.margin, self.scale)
 
 
 # ------------------------------------------------------------------ device-side common part
@@ -559,6 +563,28 @@ def ggui_cwd():
 
 
 _ggui_state: dict = {}
+_open_windows: dict = {}  # id -> offscreen GGUI windows not yet destroyed
+
+
+def _track_window(window) -> None:
+    """Destroy a window left open at exit inside the cache folder: Dear ImGui writes its
+    imgui.ini when the window goes, into whatever the current directory is then."""
+    if not _open_windows:
+        import atexit
+
+        atexit.register(_destroy_open_windows)
+    _open_windows[id(window)] = window
+
+
+def _destroy_window(window) -> None:
+    if _open_windows.pop(id(window), None) is not None:
+        with ggui_cwd():
+            window.destroy()
+
+
+def _destroy_open_windows() -> None:
+    for w in list(_open_windows.values()):
+        _destroy_window(w)
 
 
 def ggui_available() -> tuple[bool, str]:
@@ -577,7 +603,8 @@ def ggui_available() -> tuple[bool, str]:
         else:
             with ggui_cwd():
                 w = ti.ui.Window("tisph probe", (16, 16), show_window=False)
-                w.destroy()
+            _track_window(w)
+            _destroy_window(w)
             ok = True
     except Exception as e:  # GGUI raises RuntimeError("Vulkan must be available for GGUI")
         why = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
@@ -626,6 +653,9 @@ def _make_ggui_renderer():
             self._own_window = window is None
             with ggui_cwd():
                 self.window = window or ti.ui.Window("tisph", (self.W, self.H), show_window=False)
+            if self._own_window:
+                _track_window(self.window)
+            with ggui_cwd():
                 self.canvas = self.window.get_canvas()
                 if self.dim == 3:
                     self.scene3d = self.window.get_scene()
@@ -634,8 +664,7 @@ def _make_ggui_renderer():
 
         def close(self):
             if getattr(self, "_own_window", False) and getattr(self, "window", None) is not None:
-                with ggui_cwd():
-                    self.window.destroy()
+                _destroy_window(self.window)
                 self.window = None
             if getattr(self, "_tree", None) is not None:
                 self._tree.destroy()
@@ -703,41 +732,28 @@ def _make_ggui_renderer():
                             self.solid_c[6 * k + q] = col
 
         def _overlay_triangles(self, t):
-            """Overlay as triangles with per-vertex colours: bar gradient, rects, glyph pixels."""
-            L, cf = self.layout, self.colour_field
-            rects, text = L.overlay(cf, t)
-            quads = []  # x0, y0, x1, y1, colour bottom, colour top (pixels, y down)
-            x0, y0, x1, y1 = self.bar
-            cmap = load_colormap(cf.cmap) if not hasattr(self, "_cmap_cache") or self._cmap_cache[0] != cf.cmap \
-                else self._cmap_cache[1]
-            self._cmap_cache = (cf.cmap, cmap)
-            nseg = 64
-            for s in range(nseg):
-                ya = y1 - (y1 - y0) * s / nseg
-                yb = y1 - (y1 - y0) * (s + 1) / nseg
-                ca = cmap[int(round(s / nseg * (N_COLOURS - 1)))]
-                cb = cmap[int(round((s + 1) / nseg * (N_COLOURS - 1)))]
-                quads.append((x0, yb, x1, ya, ca, cb))
-            for r in rects:
-                quads.append((r[0], r[1], r[2], r[3], r[4:7], r[4:7]))
-            for g, x, y, sc in text:
-                bm = font.glyph_bitmap(font.CHARS[g])
-                for row, col in zip(*np.nonzero(bm)):
-                    px, py = x + col * sc, y + row * sc
-                    quads.append((px, py, px + sc, py + sc, INK, INK))
-            q = np.array([(a, b, c, d) for a, b, c, d, _, _ in quads], dtype=np.float64)
-            cbot = np.array([e for *_, e, _ in quads], dtype=np.float32)
-            ctop = np.array([f for *_, f in quads], dtype=np.float32)
-            u0, u1 = q[:, 0] / self.W, q[:, 2] / self.W
-            vt, vb = 1.0 - q[:, 1] / self.H, 1.0 - q[:, 3] / self.H  # top (y0) and bottom (y1) in canvas
-            v = np.stack([np.stack([u0, vb], 1), np.stack([u1, vb], 1), np.stack([u1, vt], 1),
-                          np.stack([u0, vb], 1), np.stack([u1, vt], 1), np.stack([u0, vt], 1)], axis=1)
-            c = np.stack([cbot, cbot, ctop, cbot, ctop, ctop], axis=1)
-            n = min(len(v) * 6, self.n_over)
+            """Overlay as triangles with per-vertex colours: bar gradient, rectangles and glyph
+            pixels (cached per colour field), and the time stamp's glyph pixels."""
+            cf = self.colour_field
+            if getattr(self, "_static", (None,))[0] != cf.name:
+                rects, text = self.layout.overlay(cf, None)
+                cmap = load_colormap(cf.cmap)
+                x0, y0, x1, y1 = self.bar
+                nseg = 64
+                quads = []  # x0, y0, x1, y1 (pixels, y down), colour at y1 (bottom), colour at y0 (top)
+                for k in range(nseg):
+                    ya, yb = y1 - (y1 - y0) * k / nseg, y1 - (y1 - y0) * (k + 1) / nseg
+                    ca = cmap[int(round(k / nseg * (N_COLOURS - 1)))]
+                    cb = cmap[int(round((k + 1) / nseg * (N_COLOURS - 1)))]
+                    quads.append((x0, yb, x1, ya, ca, cb))
+                quads += [(r[0], r[1], r[2], r[3], r[4:7], r[4:7]) for r in rects]
+                self._static = (cf.name, _glyph_quads(text, quads))
+            quads = _glyph_quads(self.layout.time_stamp(t), [])
+            v, c = _quad_vertices(self._static[1] + quads, self.W, self.H)
+            n = min(len(v), self.n_over)
             vv = np.zeros((self.n_over, 2), np.float32)
             cc = np.zeros((self.n_over, 3), np.float32)
-            vv[:n] = v.reshape(-1, 2)[:n]
-            cc[:n] = c.reshape(-1, 3)[:n]
+            vv[:n], cc[:n] = v[:n], c[:n]
             self.over_v.from_numpy(vv)
             self.over_c.from_numpy(cc)
 
@@ -771,6 +787,29 @@ def _make_ggui_renderer():
             return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
     return GGUIRenderer
+
+
+def _glyph_quads(text, quads: list) -> list:
+    """Append one ink quad per lit glyph pixel of the font items `text` to `quads`."""
+    for g, x, y, sc in text:
+        for row, col in zip(*np.nonzero(font.glyph_bitmap(font.CHARS[g]))):
+            px, py = x + col * sc, y + row * sc
+            quads.append((px, py, px + sc, py + sc, INK, INK))
+    return quads
+
+
+def _quad_vertices(quads, W: int, H: int):
+    """Quads in pixels (y down) -> two triangles each in GGUI canvas coordinates (y up):
+    vertices (6n, 2) and per-vertex colours (6n, 3), bottom colour below, top above."""
+    q = np.array([qd[:4] for qd in quads], dtype=np.float64).reshape(-1, 4)
+    cbot = np.array([qd[4] for qd in quads], dtype=np.float32).reshape(-1, 3)
+    ctop = np.array([qd[5] for qd in quads], dtype=np.float32).reshape(-1, 3)
+    u0, u1 = q[:, 0] / W, q[:, 2] / W
+    vt, vb = 1.0 - q[:, 1] / H, 1.0 - q[:, 3] / H
+    corner = lambda u, v: np.stack([u, v], 1)  # noqa: E731
+    v = np.stack([corner(u0, vb), corner(u1, vb), corner(u1, vt), corner(u0, vb), corner(u1, vt), corner(u0, vt)], 1)
+    c = np.stack([cbot, cbot, ctop, cbot, ctop, ctop], axis=1)
+    return v.reshape(-1, 2).astype(np.float32), c.reshape(-1, 3)
 
 
 def GGUIRenderer(sim, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1], field: str = "speed",
