@@ -1,7 +1,8 @@
 """SPH smoothing kernels as Taichi functions, generic in the dimension.
 
 The founding paper (Nastasescu & Gavrila, AFASES 2012) uses the cubic B-spline of its
-eq. (9); the support radius is 2h in every dimension.
+eq. (9); the Wendland (1995) C2 function is the usual alternative. The support radius is
+2h for both, in every dimension.
 """
 
 
@@ -71,7 +72,63 @@ class CubicSpline:
         return 0.0
 
 
-KERNELS = {"cubic_spline": CubicSpline}
+WENDLAND_C2_ALPHA = {1: 5.0 / 8.0, 2: 7.0 / (4.0 * math.pi), 3: 21.0 / (16.0 * math.pi)}
+
+
+@ti.data_oriented
+class WendlandC2(CubicSpline):
+    """Wendland (1995) C2 kernel, Adv. Comput. Math. 4, 389, with support 2h, s = r/h:
+
+    2D, 3D: W = alpha/h^n (1 - s/2)^4 (2 s + 1), alpha = 7/(4 pi), 21/(16 pi);
+    1D:     W = alpha/h   (1 - s/2)^3 (1.5 s + 1), alpha = 5/8 (the 1D C2 function).
+    dW/dr = -5 s alpha/h^(n+1) (1 - s/2)^3 in 2D/3D, -3 s alpha/h^2 (1 - s/2)^2 in 1D.
+    """
+
+    name = "wendland_c2"
+
+    def __init__(self, dim: int, h: float):
+        if dim not in WENDLAND_C2_ALPHA:
+            raise ValueError(f"dim must be 1, 2 or 3, got {dim}")
+        self.dim = dim
+        self.h = float(h)
+        self.radius = self.support_factor * self.h
+        self.sigma = WENDLAND_C2_ALPHA[dim] / self.h**dim
+
+    @ti.func
+    def W(self, r):
+        """Kernel value at distance r."""
+        s = r / self.h
+        f = 0.0
+        if s < 2.0:
+            u = 1.0 - 0.5 * s
+            if ti.static(self.dim == 1):
+                f = u * u * u * (1.5 * s + 1.0)
+            else:
+                f = u * u * u * u * (2.0 * s + 1.0)
+        return self.sigma * f
+
+    @ti.func
+    def dW_dr(self, r):
+        """Radial derivative dW/dr."""
+        s = r / self.h
+        df = 0.0
+        if s < 2.0:
+            u = 1.0 - 0.5 * s
+            if ti.static(self.dim == 1):
+                df = -3.0 * s * u * u
+            else:
+                df = -5.0 * s * u * u * u
+        return self.sigma * df / self.h
+
+    def W_host(self, r: float) -> float:
+        s = r / self.h
+        if s >= 2.0:
+            return 0.0
+        u = 1.0 - 0.5 * s
+        return self.sigma * (u**3 * (1.5 * s + 1.0) if self.dim == 1 else u**4 * (2.0 * s + 1.0))
+
+
+KERNELS = {"cubic_spline": CubicSpline, "wendland_c2": WendlandC2}
 
 
 def make_kernel(name: str, dim: int, h: float):

@@ -24,6 +24,7 @@ SCENES_DIR = ASSETS / "scenes"
 CFL_MAX = 0.5
 DENSITY_FORMS = ("continuity", "summation", "shepard")
 MOMENTUM_FORMS = ("rho_squared", "rho_product")
+KERNEL_NAMES = ("cubic_spline", "wendland_c2")
 
 
 class SceneError(Exception):
@@ -125,7 +126,8 @@ PHYSICS = [
     P("momentum", "str", "rho_squared",
       doc="momentum: rho_squared = eq. (14) p_i/rho_i^2 + p_j/rho_j^2; rho_product = eq. (13)",
       choices=MOMENTUM_FORMS),
-    P("kernel", "str", "cubic_spline", doc="smoothing kernel, eq. (9)", choices=("cubic_spline",)),
+    P("kernel", "str", "cubic_spline", doc="smoothing kernel: cubic_spline = eq. (9); wendland_c2 = Wendland (1995) C2",
+      choices=KERNEL_NAMES),
 ]
 TIME = [
     P("cfl", "float", 0.25, "", "time-step factor on the acoustic, force and viscous limits",
