@@ -134,6 +134,17 @@ def cmd_run(args) -> int:
     return 130 if status == "interrupted" else 0
 
 
+def cmd_study(args) -> int:
+    from . import runtime as rt
+    from .study import main_for_cli
+
+    rt.init("cpu")
+    try:
+        return main_for_cli(args)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tisph", description="Taichi WCSPH sandbox")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -152,6 +163,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write snapshots/NNNNNN.npz every DT seconds of simulated time")
     sp.add_argument("--quiet", action="store_true", help="no progress output")
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("study", help="run a grid of scene variants: error metrics vs cost (CSV + plot)")
+    scene_args(sp)
+    sp.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="values of one scene key to sweep (--set syntax; `effects.NAME=off` removes an effect;"
+                         " repeatable: the grid is the product)")
+    sp.add_argument("--out", type=Path, default=None, help="output folder (default runs/study-<scene name>)")
+    sp.add_argument("--until", type=_positive_float, default=None,
+                    help="simulated end time in s (default: what the scene's metric needs, else end_time)")
+    sp.add_argument("--one-at-a-time", action="store_true",
+                    help="vary one sweep at a time around the base scene instead of running the product")
+    sp.add_argument("--quiet", action="store_true", help="no progress output")
+    sp.set_defaults(func=cmd_study)
 
     sp = sub.add_parser("check", help="validate a scene and print its derived quantities")
     scene_args(sp)

@@ -398,7 +398,10 @@ def _parse_path(path: str):
 
 
 def apply_override(raw: dict, assignment: str) -> None:
-    """Apply one `section.key=value` to the raw TOML dict; value parsed as TOML (else string)."""
+    """Apply one `section.key=value` to the raw TOML dict; value parsed as TOML (else string).
+
+    `effects.NAME=off` removes the effect table NAME; `effects.NAME={...}` sets a whole table.
+    """
     if "=" not in assignment:
         raise ValueError(f"--set {assignment!r}: expected section.key=value")
     path, _, text = assignment.partition("=")
@@ -407,6 +410,12 @@ def apply_override(raw: dict, assignment: str) -> None:
     except tomllib.TOMLDecodeError:
         value = text.strip()
     parts = _parse_path(path.strip())
+    if len(parts) == 2 and parts[0] == "effects" and value == "off":
+        # `effects.NAME=off` removes an effect table (an effect is always a table, never "off").
+        eff = raw.get("effects")
+        if isinstance(eff, dict):
+            eff.pop(parts[1], None)
+        return
     node = raw
     for i, part in enumerate(parts[:-1]):
         nxt = parts[i + 1]

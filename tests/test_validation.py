@@ -1,0 +1,137 @@
+"""Validation metrics (tisph.validation) against constructed cases, and `tisph study`."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from conftest import SCENES
+from tisph import cli, study, validation as V
+from tisph.scene import load_scene
+
+
+# ------------------------------------------------------------------ metric functions
+def test_martin_moyce_n2_1_rows():
+    t, z = V.martin_moyce("front", 1)
+    assert len(t) == 20 and np.all(np.diff(t) > 0)
+    assert (t[0], z[0]) == (0.43, 1.11) and (t[-1], z[-1]) == (3.32, 5.0)
+    th, hh = V.martin_moyce("residual_height", 1)
+    assert len(th) == 8 and (th[0], hh[0]) == (0.8, 0.89) and (th[-1], hh[-1]) == (6.29, 0.11)
+
+
+def test_front_ignores_splashed_particles():
+    """A tongue one particle thick ending at x = 2.49 (lattice dx = 0.02) plus three lone
+    particles far ahead: the front is the tongue's last particle."""
+    dx = 0.02
+    tongue = np.arange(0.01, 2.5, dx)
+    splash = np.array([2.7, 2.9, 3.3])
+    count, xmax = V.column_histogram(np.concatenate([tongue, tongue[tongue < 1.0], splash]), 0.0, dx, 200)
+    assert V.front_from_histogram(count, xmax) == pytest.approx(tongue[-1])
+    # Two particles side by side ahead are still a splash; four within 4 dx are bulk.
+    count, xmax = V.column_histogram(np.concatenate([tongue, [2.9, 2.91]]), 0.0, dx, 200)
+    assert V.front_from_histogram(count, xmax) == pytest.approx(tongue[-1])
+    count, xmax = V.column_histogram(np.concatenate([tongue, [2.9, 2.91, 2.92, 2.95]]), 0.0, dx, 200)
+    assert V.front_from_histogram(count, xmax) == pytest.approx(2.95)
+
+
+def test_rms_and_best_shift_recover_a_known_offset():
+    t_ref, z_ref = V.martin_moyce("front", 1)
+    t_sim = np.linspace(0.0, 3.8, 200)
+    z_sim = np.interp(t_sim - 0.12, t_ref, z_ref)  # the reference, 0.12 later in T
+    rms0 = V.rms_error(t_sim, z_sim, t_ref, z_ref)
+    rms, shift = V.best_shift_rms(t_sim, z_sim, t_ref, z_ref)
+    assert shift == pytest.approx(0.12, abs=0.006) and rms < 0.01 < rms0
+    # A constant offset of 0.1 in Z gives exactly 0.1.
+    assert V.rms_error(t_ref, z_ref + 0.1, t_ref, z_ref) == pytest.approx(0.1)
+
+
+def test_sluice_discharge_formula():
+    g = 9.81
+    assert V.sluice_discharge(1.0, 0.1, g) == pytest.approx(0.61 * 0.1 * math.sqrt(2 * g * (1.0 - 0.061)))
+    assert V.sluice_discharge(0.05, 0.1, g) == 0.0  # water below the vena contracta: no free flow
+
+
+def test_sluice_transfer_constant_opening_closed_form():
+    """Constant opening a: d sqrt(h1 - Cc a)/dt = -Cc a sqrt(2 g)/(2 L), so h1(t) is known."""
+
+    class Constant:
+        def evaluate(self, t):
+            return (0.1, 0.0, 0.0)
+
+    g, L, h0, t_end, cca = 9.81, 2.0, 1.0, 1.5, 0.61 * 0.1
+    u = math.sqrt(h0 - cca) - 0.61 * 0.1 * math.sqrt(2 * g) / (2 * L) * t_end
+    expected = 1.0 - (u * u + cca) / h0
+    assert V.sluice_transfer(Constant(), h0, L, g, t_end) == pytest.approx(expected, rel=1e-3)
+
+
+# ------------------------------------------------------------------ study machinery
+def test_sweep_parsing_and_grids():
+    assert study.split_values('a,[1,2],{x=1,y="p,q"},"r,s"') == ["a", "[1,2]", '{x=1,y="p,q"}', '"r,s"']
+    assert study.parse_sweep("dx=0.04, 0.02") == ("dx", ["0.04", "0.02"])
+    for bad in ("dx", "=1,2", "dx=0.1,,0.2", "dx=0.1,0.1"):
+        with pytest.raises(ValueError):
+            study.parse_sweep(bad)
+    sw = [("a", ["1", "2"]), ("b", ["x", "y", "z"])]
+    assert len(study.variants(sw)) == 6 and study.variants(sw)[1] == [("a", "1"), ("b", "y")]
+    assert study.variants(sw, one_at_a_time=True) == [[], [("a", "1")], [("a", "2")], [("b", "x")],
+                                                      [("b", "y")], [("b", "z")]]
+    with pytest.raises(ValueError):
+        study.variants([("a", ["1"]), ("a", ["2"])])
+
+
+def test_pareto_and_convergence_order():
+    cost = [1.0, 2.0, 3.0, 4.0, 2.5]
+    err = [0.5, 0.2, 0.3, 0.1, 0.2]
+    assert study.pareto(cost, err) == [0, 1, 3]
+    rows = [{"dx": dx, "k": kv, "e": 3.0 * dx ** order} for dx in (0.04, 0.02, 0.01) for kv, order in
+            (("", 2.0), ("x", 1.0))]
+    got = {label: (o, n) for label, o, n in study.convergence_orders(rows, ["dx", "k"], "e")}
+    assert got["base"][0] == pytest.approx(2.0) and got["k=x"][0] == pytest.approx(1.0) and got["base"][1] == 3
+
+
+def test_effect_off_override_removes_the_table():
+    s = load_scene("dam_break", ["effects.artificial_viscosity=off"])
+    assert s.effect("artificial_viscosity") is None and s.effect("gravity") is not None
+    s = load_scene("dam_break", ["effects.artificial_viscosity={alpha=0.1}"])
+    assert s.effect("artificial_viscosity")["alpha"] == 0.1
+
+
+@pytest.mark.parametrize("sweep", ["physics.density=continuity,bogus", "dx=0.02,1.5", "dx=0.04,0.04",
+                                   "time.cfl", "effects.nonsense.x=1"])
+def test_invalid_sweep_is_a_usage_error_before_anything_runs(tmp_path, capsys, sweep):
+    out = tmp_path / "study"
+    code = cli.main(["study", "dam_break", "--sweep", sweep, "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("tisph: error:") and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_study_writes_csv_rows_and_plot(tmp_path):
+    """Two short variants of the coarse gate scene: one row each, cost columns filled."""
+    out = tmp_path / "st"
+    code = cli.main(["study", str(SCENES / "gate_coarse.toml"), "--sweep", "time.cfl=0.25,0.125",
+                     "--until", "0.05", "--out", str(out), "--quiet"])
+    assert code == 0
+    with open(out / "study.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["time.cfl"] for r in rows] == ["0.25", "0.125"]
+    for col in ("n_fluid", "n_particles", "steps", "compile_s", "wall_s", "particle_steps_per_s"):
+        assert float(rows[0][col]) > 0
+    # Halving the CFL factor doubles the steps of an acoustically limited run (within 1 step).
+    assert abs(int(rows[1]["steps"]) - 2 * int(rows[0]["steps"])) <= 2
+
+
+# ------------------------------------------------------------------ accuracy regressions
+def test_dam_break_front_coarse_does_not_regress():
+    """dam_break at dx = 4 cm to T = 3.6 against Martin & Moyce (1952), n^2 = 1.
+
+    Measured on this project's machine: front RMS 0.224-0.237 in Z without a time shift,
+    0.071-0.082 with the best shift (dT = -0.145..-0.15; runs differ by float atomics);
+    residual height 0.885 vs 0.89 at tau = 0.8. Bounds: measured + about 25 %.
+    """
+    row = study.run_variant(load_scene("dam_break", ["dx=0.04"]))
+    assert row["nonfinite"] == 0 and row["lost"] == 0
+    assert row["front_rms_Z"] < 0.30
+    assert row["front_rms_Z_shifted"] < 0.10
+    assert abs(row["residual_H"] - row["residual_H_ref"]) < 0.05

@@ -1,0 +1,382 @@
+"""Validation metrics: each built-in validation scene's error against its reference.
+
+A *meter* samples a running Simulation at its output times (`sample(sim)`, passed as
+`sim.run(on_output=...)`) and reports a dict of metrics (`result()`); `METERS` maps scene
+names to meters. Sampling uses small device-side reductions (a column histogram) or
+`sim.state()` at output times only, never inside the step loop.
+
+References:
+- dam break: Martin & Moyce (1952), Phil. Trans. R. Soc. A 244, 312, n^2 = 1 (square
+  column): front Z = x_front/a against T = t sqrt(g/a); residual height H = eta/a at the
+  upstream wall against tau = t sqrt(g/a). Data: shared/data/martin_moyce_1952.csv.
+- hydrostatic: p = rho0 g (H - y).
+- gate outflow: the free-flow sluice-gate discharge q = Cc a sqrt(2 g (h1 - Cc a)),
+  Cc = 0.61 (Bernoulli from the reservoir, approach velocity neglected, to the vena
+  contracta of depth Cc a), and Torricelli's efflux speed sqrt(2 g h).
+"""
+
+
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CC = 0.61  # contraction coefficient of a sharp-edged sluice gate
+T_MIN, T_MAX, SHIFT_MAX = 0.8, 3.3, 0.3  # Martin & Moyce comparison window and time shift
+FRONT_WINDOW, FRONT_MIN_PARTICLES = 4, 4  # bulk-front rule (see front_from_histogram)
+
+
+# ------------------------------------------------------------------ reference data
+def reference_data_dir() -> Path:
+    """The shared reference-data folder: $TISPH_REFERENCE_DATA, else shared/data beside or above the checkout."""
+    candidates = [os.environ.get("TISPH_REFERENCE_DATA")] if os.environ.get("TISPH_REFERENCE_DATA") else []
+    candidates += [ROOT / "shared" / "data", ROOT.parent / "shared" / "data"]
+    for c in candidates:
+        if (Path(c) / "martin_moyce_1952.csv").exists():
+            return Path(c)
+    raise FileNotFoundError("martin_moyce_1952.csv not found in " + ", ".join(map(str, candidates))
+                            + " (set TISPH_REFERENCE_DATA to the folder holding it)")
+
+
+def martin_moyce(quantity: str, n2: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(T, value) rows of the Martin & Moyce (1952) CSV: quantity 'front' (Z) or 'residual_height' (H)."""
+    path = reference_data_dir() / "martin_moyce_1952.csv"
+    rows = [r for r in csv.DictReader(line for line in path.read_text().splitlines() if not line.startswith("#"))
+            if r["quantity"] == quantity and int(r["n2"]) == n2]
+    t = np.array([float(r["time_nondim"]) for r in rows])
+    v = np.array([float(r["value"]) for r in rows])
+    order = np.argsort(t)
+    return t[order], v[order]
+
+
+# ------------------------------------------------------------------ pure metric functions
+def front_from_histogram(count: np.ndarray, xmax: np.ndarray, window: int = FRONT_WINDOW,
+                         n_min: int = FRONT_MIN_PARTICLES) -> float:
+    """Bulk front from a column histogram of fluid particles (bins of width dx along x).
+
+    Rule: the front is the largest particle x in the farthest non-empty bin b whose window
+    of bins b-window+1..b holds at least n_min particles. A lone splashed particle (or a
+    pair) running ahead of the tongue does not count; a tongue one particle thick over
+    `window` spacings does. Returns nan when no bin qualifies.
+    """
+    c = np.asarray(count, dtype=np.int64)
+    run = np.convolve(c, np.ones(window, dtype=np.int64))[: len(c)]  # run[b] = sum c[b-window+1..b]
+    ok = np.nonzero((run >= n_min) & (c > 0))[0]
+    return float(xmax[ok[-1]]) if len(ok) else math.nan
+
+
+def column_histogram(x: np.ndarray, lo: float, dx: float, nbins: int):
+    """Host twin of FrontMeter's device reduction (for tests): count and max x per bin."""
+    b = np.clip(((x - lo) / dx).astype(int), 0, nbins - 1)
+    count = np.bincount(b, minlength=nbins)
+    xmax = np.full(nbins, -np.inf)
+    np.maximum.at(xmax, b, x)
+    return count, xmax
+
+
+def rms_error(t_sim, z_sim, t_ref, z_ref, t_min=T_MIN, t_max=T_MAX, shift: float = 0.0) -> float:
+    """RMS of z_sim(t + shift) - z_ref(t) over the reference points with t_min <= t <= t_max.
+
+    z_sim is linearly interpolated; reference points whose shifted time lies outside the
+    simulated record are skipped (nan when none is left).
+    """
+    t_sim, z_sim = np.asarray(t_sim, float), np.asarray(z_sim, float)
+    keep = np.isfinite(z_sim)
+    t_sim, z_sim = t_sim[keep], z_sim[keep]
+    sel = (t_ref >= t_min - 1e-9) & (t_ref <= t_max + 1e-9)
+    ts, zr = t_ref[sel] + shift, z_ref[sel]
+    inside = (ts >= t_sim.min()) & (ts <= t_sim.max()) if len(t_sim) else np.zeros(len(ts), bool)
+    if not np.any(inside):
+        return math.nan
+    d = np.interp(ts[inside], t_sim, z_sim) - zr[inside]
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def best_shift_rms(t_sim, z_sim, t_ref, z_ref, shift_max=SHIFT_MAX, t_min=T_MIN, t_max=T_MAX):
+    """(rms, shift) minimising rms_error over shifts |shift| <= shift_max (grid step 0.005)."""
+    best = (math.inf, 0.0)
+    for s in np.linspace(-shift_max, shift_max, int(round(2 * shift_max / 0.005)) + 1):
+        e = rms_error(t_sim, z_sim, t_ref, z_ref, t_min, t_max, float(s))
+        if e < best[0]:
+            best = (e, float(s))
+    return best if math.isfinite(best[0]) else (math.nan, math.nan)
+
+
+def sluice_discharge(h1: float, a: float, g: float, cc: float = CC) -> float:
+    """Free-flow sluice-gate discharge per unit width q = Cc a sqrt(2 g (h1 - Cc a)) (m^2/s)."""
+    return cc * a * math.sqrt(max(0.0, 2.0 * g * (h1 - cc * a)))
+
+
+def sluice_transfer(law, h1_0: float, length: float, g: float, t_end: float, cc: float = CC,
+                    steps: int = 20000) -> float:
+    """Fraction of a reservoir (width `length`, depth h1_0) released under a gate whose opening
+    is law.evaluate(t)[0], integrating dh1/dt = -q(h1, a(t))/length (free outflow assumed)."""
+    h1, dt = h1_0, t_end / steps
+    for k in range(steps):
+        a = max(0.0, float(law.evaluate((k + 0.5) * dt)[0]))
+        h1 -= sluice_discharge(h1, a, g, cc) * dt / length if a > 0 else 0.0
+    return 1.0 - h1 / h1_0
+
+
+def _g(scene) -> float:
+    return float(np.linalg.norm(scene.gravity))
+
+
+# ------------------------------------------------------------------ meters
+class FrontMeter:
+    """Dam break vs Martin & Moyce (1952), n^2 = 1. Column width a = first fluid block's x extent.
+
+    Per output: a device-side column histogram of fluid x (count and max x per bin of width
+    dx, max height per bin) copied to the host (a few hundred numbers). Front Z = (x_front +
+    dx/2 - x_wall)/a with x_front from `front_from_histogram` (dx/2: a particle's cell edge);
+    residual height = top of the fluid within max(2 dx, 0.05 a) of the upstream wall, + dx/2,
+    over a. Metrics: front RMS over 0.8 <= T <= 3.3 without and with the best |dT| <= 0.3;
+    residual height at the first reference time (tau = 0.8) and its RMS error over the
+    reference points inside the record (tau = 0.8 .. 3.08 for a run to T = 3.6).
+    """
+
+    primary = "front_rms_Z"
+
+    def __init__(self, sim):
+        s = sim.scene
+        f = s.fluids[0]
+        self.sim = sim
+        self.a = f.max[0] - f.min[0]
+        self.x_wall = f.min[0]
+        self.g = _g(s)
+        self.time_scale = math.sqrt(self.g / self.a)
+        self.lo = float(sim.domain_lo[0])
+        self.dx = sim.dx
+        self.nbins = int(math.ceil((sim.domain_hi[0] - self.lo) / self.dx)) + 1
+        self.histogram = _column_histogram(sim, self.nbins, self.lo, self.dx)
+        self.T, self.Z, self.tau, self.H = [], [], [], []
+
+    @staticmethod
+    def default_until(scene) -> float:
+        """Time covering T_MAX plus the largest time shift."""
+        f = scene.fluids[0]
+        return (T_MAX + SHIFT_MAX) / math.sqrt(_g(scene) / (f.max[0] - f.min[0]))
+
+    def sample(self, sim):
+        count, xmax, ymax = self.histogram()
+        T = sim.t * self.time_scale
+        front = front_from_histogram(count, xmax)
+        self.T.append(T)
+        self.Z.append((front + 0.5 * self.dx - self.x_wall) / self.a)
+        strip = int(math.ceil(max(2 * self.dx, 0.05 * self.a) / self.dx))
+        b0 = int((self.x_wall - self.lo) / self.dx)
+        top = ymax[b0:b0 + strip + 1][count[b0:b0 + strip + 1] > 0]
+        self.tau.append(T)
+        self.H.append(((top.max() + 0.5 * self.dx) / self.a) if len(top) else 0.0)
+
+    def result(self) -> dict:
+        t_ref, z_ref = martin_moyce("front", 1)
+        T, Z = np.array(self.T), np.array(self.Z)
+        rms0 = rms_error(T, Z, t_ref, z_ref)
+        rms_s, shift = best_shift_rms(T, Z, t_ref, z_ref)
+        th, hh = martin_moyce("residual_height", 1)
+        H_sim = float(np.interp(th[0], self.tau, self.H)) if len(self.tau) and self.tau[-1] >= th[0] else math.nan
+        return {"front_rms_Z": rms0, "front_rms_Z_shifted": rms_s, "front_shift_T": shift,
+                "residual_H_at_tau": float(th[0]), "residual_H": H_sim, "residual_H_ref": float(hh[0]),
+                "residual_rms_H": rms_error(self.tau, self.H, th, hh, t_min=0.0, t_max=math.inf)}
+
+    def close(self):
+        self.histogram.tree.destroy()
+
+
+def _column_histogram(sim, nbins: int, lo: float, dx: float):
+    """A device reduction over the fluid of `sim`: per bin of width dx along x, the particle
+    count, max x and max height (built on first use; taichi is imported here, not at import)."""
+    import taichi as ti
+
+    @ti.data_oriented
+    class ColumnHistogram:
+        def __init__(self):
+            fb = ti.FieldsBuilder()
+            self.count, self.xmax, self.ymax = ti.field(ti.i32), ti.field(ti.f32), ti.field(ti.f32)
+            fb.dense(ti.i, nbins).place(self.count, self.xmax, self.ymax)
+            self.tree = fb.finalize()
+
+        @ti.kernel
+        def fill(self, x: ti.template()):
+            for b in range(nbins):
+                self.count[b] = 0
+                self.xmax[b] = -1e30
+                self.ymax[b] = -1e30
+            for i in range(sim.nf):
+                b = ti.min(ti.max(ti.cast((x[i][0] - lo) / dx, ti.i32), 0), nbins - 1)
+                ti.atomic_add(self.count[b], 1)
+                ti.atomic_max(self.xmax[b], x[i][0])
+                ti.atomic_max(self.ymax[b], x[i][sim.dim - 1])
+
+        def __call__(self):
+            self.fill(sim.x)
+            return self.count.to_numpy(), self.xmax.to_numpy(), self.ymax.to_numpy()
+
+    return ColumnHistogram()
+
+
+class HydrostaticMeter:
+    """Still water held for >= 20 sqrt(H/g) against p = rho0 g (H - y), H = initial depth.
+
+    Pressure RMS over fluid particles with depth H - y >= 0.1 H (away from the free surface,
+    where the kernel is truncated), over rho0 g H, averaged over the outputs in the last
+    quarter of the run (`sim.state()` there). Max spurious speed over the whole hold (device
+    diagnostic), over sqrt(g H). Free-surface drift: change of the median column top
+    (+ dx/2) between t = 0 and the end, over H.
+    """
+
+    primary = "pressure_rms_rel"
+    HOLD = 20.0  # hold time in units of sqrt(H/g)
+
+    def __init__(self, sim):
+        s = sim.scene
+        f = s.fluids[0]
+        self.sim = sim
+        self.H = f.max[-1] - f.min[-1]
+        self.y0 = f.min[-1]
+        self.g = _g(s)
+        self.rho0 = s.physics.rho0
+        self.until = None
+        self.p_rms, self.vmax = [], 0.0
+        self.surface0 = self._surface(sim.state())
+        self.surface_end = self.surface0
+
+    @classmethod
+    def default_until(cls, scene) -> float:
+        f = scene.fluids[0]
+        return cls.HOLD * math.sqrt((f.max[-1] - f.min[-1]) / _g(scene))
+
+    def _surface(self, st) -> float:
+        fl = st["kind"] == 0
+        x = st["x"][fl]
+        cols = np.round((x[:, 0] - x[:, 0].min()) / self.sim.dx).astype(int)
+        tops = np.full(cols.max() + 1, -np.inf)
+        np.maximum.at(tops, cols, x[:, -1])
+        return float(np.median(tops[np.isfinite(tops)]) + 0.5 * self.sim.dx - self.y0)
+
+    def sample(self, sim):
+        self.vmax = max(self.vmax, sim.diagnostics()["max_speed"])
+        until = self.until or self.default_until(sim.scene)
+        if sim.t >= 0.75 * until - 1e-9:
+            st = sim.state()
+            fl = st["kind"] == 0
+            y = st["x"][fl][:, -1] - self.y0
+            band = self.H - y >= 0.1 * self.H
+            p_ref = self.rho0 * self.g * (self.H - y[band])
+            err = (st["p"][fl][band] - p_ref) / (self.rho0 * self.g * self.H)
+            self.p_rms.append(float(np.sqrt(np.mean(err * err))))
+            self.surface_end = self._surface(st)
+
+    def result(self) -> dict:
+        return {"pressure_rms_rel": float(np.mean(self.p_rms)) if self.p_rms else math.nan,
+                "max_speed_rel": self.vmax / math.sqrt(self.g * self.H),
+                "surface_drift_rel": (self.surface_end - self.surface0) / self.H}
+
+    def close(self):
+        pass
+
+
+class GateOutflowMeter:
+    """Discharge and jet speed under a gate held at a fixed opening a.
+
+    Discharge: fluid particles crossing the gate (diagnostic n_right) per unit time times
+    dx^2 (2D, per metre of depth) between 40 % and 100 % of the run, against the mean of
+    q = Cc a sqrt(2 g (h1 - Cc a)) over the same outputs, h1 = level gauge 0 (upstream).
+    Jet speed: mean horizontal velocity of fluid in the box a/2 .. 3a/2 downstream of the
+    gate, below the vena contracta depth Cc a (`sim.state()` at outputs), against
+    sqrt(2 g (h1 - Cc a)) (Bernoulli to the vena contracta) and Torricelli sqrt(2 g h1).
+    """
+
+    primary = "discharge_error"
+    T_START = 0.4  # fraction of the run after which the outflow is taken as established
+
+    def __init__(self, sim):
+        s = sim.scene
+        self.sim = sim
+        self.g = _g(s)
+        self.gate = s.bodies[0]
+        self.rows = []  # (t, n_right, h1, a, jet_u)
+        self.until = None
+
+    @staticmethod
+    def default_until(scene) -> float:
+        return scene.end_time
+
+    def sample(self, sim):
+        d = sim.diagnostics()
+        a = d["gate_opening"]
+        st = sim.state()
+        fl = st["kind"] == 0
+        x, v = st["x"][fl], st["v"][fl]
+        x_gate = self.gate.max[0]
+        box = (x[:, 0] > x_gate + 0.5 * a) & (x[:, 0] < x_gate + 1.5 * a) & (x[:, -1] < self.gate.min[-1] + CC * a)
+        jet = float(np.mean(v[box, 0])) if np.any(box) else math.nan
+        self.rows.append((sim.t, d["n_right"], d["level_0"], a, jet))
+
+    def result(self) -> dict:
+        r = np.array(self.rows, dtype=float)
+        t = r[:, 0]
+        sel = t >= self.T_START * t[-1] - 1e-9
+        t, n_right, h1, a, jet = (r[sel, k] for k in range(5))
+        q_sim = (n_right[-1] - n_right[0]) * self.sim.dx ** self.sim.dim / (t[-1] - t[0])
+        q_ref = float(np.mean([sluice_discharge(hh, aa, self.g) for hh, aa in zip(h1, a)]))
+        u_vc = float(np.mean(np.sqrt(2 * self.g * np.maximum(h1 - CC * a, 0.0))))
+        u_tor = float(np.mean(np.sqrt(2 * self.g * h1)))
+        u_jet = float(np.nanmean(jet)) if np.any(np.isfinite(jet)) else math.nan
+        return {"discharge": q_sim, "discharge_ref": q_ref, "discharge_ratio": q_sim / q_ref,
+                "discharge_error": abs(q_sim / q_ref - 1.0),
+                "h1_mean": float(np.mean(h1)), "jet_speed": u_jet, "jet_speed_ref": u_vc,
+                "jet_speed_torricelli": u_tor, "jet_error": abs(u_jet / u_vc - 1.0)}
+
+    def close(self):
+        pass
+
+
+class GateMeter:
+    """The reference gate scene (no experiment): final levels at the two gauges, the share
+    of the water right of the gate against the sluice-gate relation integrated over the gate
+    law (`sluice_transfer`), and the tracked particles' end positions."""
+
+    primary = "transfer_error"
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.last = None
+
+    @staticmethod
+    def default_until(scene) -> float:
+        return scene.end_time
+
+    def sample(self, sim):
+        self.last = sim.diagnostics()
+
+    def result(self) -> dict:
+        s, d = self.sim.scene, self.last
+        f = s.fluids[0]
+        moved = d["n_right"] / self.sim.nf
+        ref = sluice_transfer(self.sim.laws[0], f.max[-1] - f.min[-1], s.bodies[0].min[0] - f.min[0], _g(s),
+                              self.sim.t)
+        out = {"level_left": d.get("level_0", math.nan), "level_right": d.get("level_1", math.nan),
+               "moved_fraction": moved, "moved_fraction_ref": ref, "transfer_error": abs(moved / ref - 1.0)}
+        px, _ = self.sim.probes()
+        for tid, p in zip(s.output.track, px):
+            for k, c in enumerate("xyz"[: s.dim]):
+                out[f"track{tid}_{c}"] = float(p[k])
+        return out
+
+    def close(self):
+        pass
+
+
+METERS = {"dam_break": FrontMeter, "hydrostatic": HydrostaticMeter, "gate_outflow": GateOutflowMeter,
+          "gate": GateMeter}
+
+
+def meter_for(scene):
+    """The meter class for a scene name, or None."""
+    return METERS.get(scene.name)
