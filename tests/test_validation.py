@@ -135,3 +135,50 @@ def test_dam_break_front_coarse_does_not_regress():
     assert row["front_rms_Z"] < 0.30
     assert row["front_rms_Z_shifted"] < 0.10
     assert abs(row["residual_H"] - row["residual_H_ref"]) < 0.05
+
+
+def test_hydrostatic_coarse_short_hold_does_not_regress():
+    """hydrostatic at dx = 4 cm held for 5 sqrt(H/g) (1.6 s) against p = rho0 g (H - y).
+
+    Measured on this project's machine (twice, identical): pressure RMS 0.0381 of rho0 g H
+    (depth >= 0.1 H, last quarter of the hold), max speed 0.0249 sqrt(g H), surface drift
+    -0.0005 H. Bounds: pressure and speed measured + about 30-40 %; drift 0.002 H (dx/20).
+    (Over the full 20 sqrt(H/g) hold this tank departs from rest: see the slow test below.)
+    """
+    scene = load_scene("hydrostatic", ["dx=0.04"])
+    row = study.run_variant(scene, until=5.0 * math.sqrt(1.0 / 9.81))
+    assert row["nonfinite"] == 0 and row["lost"] == 0
+    assert row["pressure_rms_rel"] < 0.05
+    assert row["max_speed_rel"] < 0.035
+    assert abs(row["surface_drift_rel"]) < 0.002
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the still tank departs from rest before 20 sqrt(H/g) (README_study.md)")
+def test_hydrostatic_target_full_hold():
+    """The issue's target: pressure RMS below 1 % of rho0 g H after a 20 sqrt(H/g) hold at 2 cm."""
+    row = study.run_variant(load_scene("hydrostatic"))
+    assert row["pressure_rms_rel"] < 0.01
+
+
+@pytest.mark.slow
+def test_gate_outflow_discharge_target():
+    """The issue's target: discharge under the gate within 15 % of q = Cc a sqrt(2 g (h1 - Cc a)) at 2 cm
+    (measured 5.4 % low, jet speed 7 % below sqrt(2 g (h1 - Cc a)))."""
+    row = study.run_variant(load_scene("gate_outflow"))
+    assert row["discharge_error"] < 0.15
+    assert row["jet_error"] < 0.15
+
+
+def test_plot_only_redraws_from_csv(tmp_path, capsys):
+    """--plot-only reads study.csv: the dx order of error = 2 dx^1.5 is 1.5; the PNG is written."""
+    pytest.importorskip("matplotlib")
+    rows = [{"scene": "dam_break", "dx": dx, "physics.kernel": "", "wall_s": 1.0 / dx,
+             "front_rms_Z": 2.0 * dx ** 1.5} for dx in (0.04, 0.02, 0.01)]
+    rows.append({"scene": "dam_break", "dx": 0.02, "physics.kernel": "wendland_c2", "wall_s": 60.0,
+                 "front_rms_Z": 0.5})
+    study.write_csv(tmp_path / "study.csv", rows)
+    assert cli.main(["study", "dam_break", "--plot-only", "--out", str(tmp_path)]) == 0
+    assert "(base, 3 levels): 1.50" in capsys.readouterr().err
+    assert (tmp_path / "study.png").stat().st_size > 1000
+    assert cli.main(["study", "dam_break", "--plot-only", "--out", str(tmp_path / "none")]) == 2

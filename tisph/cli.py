@@ -172,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", type=Path, default=None, help="output folder (default runs/study-<scene name>)")
     sp.add_argument("--until", type=_positive_float, default=None,
                     help="simulated end time in s (default: what the scene's metric needs, else end_time)")
+    sp.add_argument("--plot-only", action="store_true",
+                    help="no runs: redraw DIR/study.png and the dx order from the --out DIR/study.csv")
     sp.add_argument("--one-at-a-time", action="store_true",
                     help="vary one sweep at a time around the base scene instead of running the product")
     sp.add_argument("--quiet", action="store_true", help="no progress output")

@@ -134,7 +134,7 @@ def pareto(costs, errors) -> list[int]:
 def convergence_orders(rows: list[dict], keys: list[str], err_key: str) -> list[tuple[str, float, int]]:
     """Least-squares slope of log(error) against log(dx), per group of the other swept values.
 
-    Returns (group label, order, number of levels) for every group with >= 2 dx levels.
+    Returns (group label, order, number of distinct dx levels) for every group with >= 2 levels.
     """
     if "dx" not in keys:
         return []
@@ -149,7 +149,7 @@ def convergence_orders(rows: list[dict], keys: list[str], err_key: str) -> list[
         if len({p[0] for p in pts}) >= 2:
             x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
             out.append((", ".join(f"{k}={v}" for k, v in zip(others, label) if v != "") or "base",
-                        float(np.polyfit(x, y, 1)[0]), len(pts)))
+                        float(np.polyfit(x, y, 1)[0]), len({p[0] for p in pts})))
     return out
 
 
@@ -184,8 +184,8 @@ def plot(rows: list[dict], keys: list[str], err_key: str, path: Path, title: str
     ax.plot([cost[i] for i in front], [err[i] for i in front], "o-", color="C3", ms=5, zorder=3,
             label="Pareto front")
     for i in ok:
-        label = ", ".join(f"{k.split('.')[-1]}={rows[i][k]}" for k in keys if rows[i][k] != "") or "base"
-        ax.annotate(label, (cost[i], err[i]), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        ax.annotate(rows[i].get("variant", ""), (cost[i], err[i]), fontsize=6, xytext=(3, 2),
+                    textcoords="offset points")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("wall time of the run, s (stepping only)")
@@ -221,7 +221,8 @@ def study(scene: str, sweeps: list[str], base: list[str] = (), out: Path | None 
     for k, (var, sc) in enumerate(zip(grid, scenes)):
         label = ", ".join(f"{kk}={v}" for kk, v in var) or "base scene"
         log(f"tisph: study {name} [{k + 1}/{len(grid)}] {label} ...")
-        row = {"scene": name} | {kk: "" for kk in keys} | dict(var) | {"dx": sc.dx} | run_variant(sc, until, meter_cls)
+        short = ", ".join(f"{kk.split('.')[-1]}={v}" for kk, v in var) or "base"
+        row = {"scene": name, "variant": short} | {kk: "" for kk in keys} | dict(var) | {"dx": sc.dx} | run_variant(sc, until, meter_cls)
         rows.append(row)
         write_csv(out / "study.csv", rows)
         metric = f", {meter_cls.primary} {row.get(meter_cls.primary, math.nan):.4g}" if meter_cls else ""
@@ -240,8 +241,37 @@ def study(scene: str, sweeps: list[str], base: list[str] = (), out: Path | None 
     return result
 
 
+def replot(out: Path, log=print) -> dict:
+    """Redraw out/study.png and restate the dx order from an existing out/study.csv (no runs)."""
+    path = Path(out) / "study.csv"
+    if not path.exists():
+        raise ValueError(f"--plot-only: {path} does not exist")
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows or rows[0].get("scene") not in validation.METERS:
+        raise ValueError(f"--plot-only: {path} holds no rows of a scene with a meter")
+    primary = validation.METERS[rows[0]["scene"]].primary
+    keys = ["dx"] + [k for k in rows[0] if "." in k]
+    for r in rows:  # label rows (of merged or older CSVs) by their non-empty swept values
+        if not r.get("variant"):
+            r["variant"] = ", ".join(f"{k.split('.')[-1]}={r[k]}" for k in keys[1:] if r[k]) or "base"
+        if r["variant"] == "base":
+            r["variant"] = f"dx={float(r['dx']):g}"
+    orders = convergence_orders(rows, keys, primary)
+    for label, order, n in orders:
+        log(f"tisph: observed order in dx of {primary} ({label}, {n} levels): {order:.2f}")
+    ok = plot(rows, keys, primary, Path(out) / "study.png", f"{rows[0]['scene']}: {primary} vs cost")
+    log(f"tisph: {'wrote ' + str(Path(out) / 'study.png') if ok else 'matplotlib not installed: no plot'}")
+    return {"rows": rows, "orders": orders}
+
+
 def main_for_cli(args) -> int:
     """Body of `tisph study` (tisph/cli.py)."""
-    study(args.scene, args.sweep, args.set, args.out, args.until, args.one_at_a_time,
-          log=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr)))
+    log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
+    if args.plot_only:
+        if args.out is None:
+            raise ValueError("--plot-only needs --out DIR (the folder holding study.csv)")
+        replot(args.out, log)
+        return 0
+    study(args.scene, args.sweep, args.set, args.out, args.until, args.one_at_a_time, log=log)
     return 0

@@ -274,7 +274,7 @@ class HydrostaticMeter:
 
     def result(self) -> dict:
         return {"pressure_rms_rel": float(np.mean(self.p_rms)) if self.p_rms else math.nan,
-                "max_speed_rel": self.vmax / math.sqrt(self.g * self.H),
+                "max_speed_rel": float(self.vmax / math.sqrt(self.g * self.H)),
                 "surface_drift_rel": (self.surface_end - self.surface0) / self.H}
 
     def close(self):
