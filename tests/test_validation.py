@@ -128,13 +128,15 @@ def test_dam_break_front_coarse_does_not_regress():
 
     Measured on this project's machine: front RMS 0.224-0.237 in Z without a time shift,
     0.071-0.082 with the best shift (dT = -0.145..-0.15; runs differ by float atomics);
-    residual height 0.885 vs 0.89 at tau = 0.8. Bounds: measured + about 25 %.
+    residual height 0.885 vs 0.89 at tau = 0.8, RMS 0.017 over the 6 reference points up to
+    tau = 3.08. Bounds: front measured + about 25 %; residual RMS 0.03 (+ a third of dx/a).
     """
     row = study.run_variant(load_scene("dam_break", ["dx=0.04"]))
     assert row["nonfinite"] == 0 and row["lost"] == 0
     assert row["front_rms_Z"] < 0.30
     assert row["front_rms_Z_shifted"] < 0.10
     assert abs(row["residual_H"] - row["residual_H_ref"]) < 0.05
+    assert row["residual_rms_H"] < 0.03
 
 
 def test_hydrostatic_coarse_short_hold_does_not_regress():

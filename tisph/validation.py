@@ -153,7 +153,7 @@ class FrontMeter:
         self.dx = sim.dx
         self.nbins = int(math.ceil((sim.domain_hi[0] - self.lo) / self.dx)) + 1
         self.histogram = _column_histogram(sim, self.nbins, self.lo, self.dx)
-        self.T, self.Z, self.tau, self.H = [], [], [], []
+        self.T, self.Z, self.H = [], [], []  # for n^2 = 1 the residual height's tau equals T
 
     @staticmethod
     def default_until(scene) -> float:
@@ -170,7 +170,6 @@ class FrontMeter:
         strip = int(math.ceil(max(2 * self.dx, 0.05 * self.a) / self.dx))
         b0 = int((self.x_wall - self.lo) / self.dx)
         top = ymax[b0:b0 + strip + 1][count[b0:b0 + strip + 1] > 0]
-        self.tau.append(T)
         self.H.append(((top.max() + 0.5 * self.dx) / self.a) if len(top) else 0.0)
 
     def result(self) -> dict:
@@ -179,10 +178,10 @@ class FrontMeter:
         rms0 = rms_error(T, Z, t_ref, z_ref)
         rms_s, shift = best_shift_rms(T, Z, t_ref, z_ref)
         th, hh = martin_moyce("residual_height", 1)
-        H_sim = float(np.interp(th[0], self.tau, self.H)) if len(self.tau) and self.tau[-1] >= th[0] else math.nan
+        H_sim = float(np.interp(th[0], self.T, self.H)) if len(self.T) and self.T[-1] >= th[0] else math.nan
         return {"front_rms_Z": rms0, "front_rms_Z_shifted": rms_s, "front_shift_T": shift,
                 "residual_H_at_tau": float(th[0]), "residual_H": H_sim, "residual_H_ref": float(hh[0]),
-                "residual_rms_H": rms_error(self.tau, self.H, th, hh, t_min=0.0, t_max=math.inf)}
+                "residual_rms_H": rms_error(self.T, self.H, th, hh, t_min=0.0, t_max=math.inf)}
 
     def close(self):
         self.histogram.tree.destroy()
