@@ -283,6 +283,16 @@ def cmd_view(args) -> int:
 
     return view(args.scene, args.set, arch=args.arch, size=args.size, max_frames=args.max_frames)
 
+def cmd_study(args) -> int:
+    from . import runtime as rt
+    from .study import main_for_cli
+
+    rt.init("cpu")
+    try:
+        return main_for_cli(args)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tisph", description="Taichi WCSPH sandbox")
@@ -326,6 +336,21 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("dir", type=Path, help="the --out folder of `tisph run`")
     sp.add_argument("--out", type=Path, default=None, help="where to write the PNG files (default DIR/plots)")
     sp.set_defaults(func=cmd_plot)
+
+    sp = sub.add_parser("study", help="run a grid of scene variants: error metrics vs cost (CSV + plot)")
+    scene_args(sp)
+    sp.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="values of one scene key to sweep (--set syntax; `effects.NAME=off` removes an effect;"
+                         " repeatable: the grid is the product)")
+    sp.add_argument("--out", type=Path, default=None, help="output folder (default runs/study-<scene name>)")
+    sp.add_argument("--until", type=_positive_float, default=None,
+                    help="simulated end time in s (default: what the scene's metric needs, else end_time)")
+    sp.add_argument("--plot-only", action="store_true",
+                    help="no runs: redraw DIR/study.png and the dx order from the --out DIR/study.csv")
+    sp.add_argument("--one-at-a-time", action="store_true",
+                    help="vary one sweep at a time around the base scene instead of running the product")
+    sp.add_argument("--quiet", action="store_true", help="no progress output")
+    sp.set_defaults(func=cmd_study)
 
     sp = sub.add_parser("check", help="validate a scene and print its derived quantities")
     scene_args(sp)

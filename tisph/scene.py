@@ -24,6 +24,7 @@ SCENES_DIR = ASSETS / "scenes"
 CFL_MAX = 0.25  # measured: cfl 0.3 with a stiff EOS (c0 = 40 sqrt(gH)) created 20% energy, 0.4 blew up
 DENSITY_FORMS = ("continuity", "summation", "shepard")
 MOMENTUM_FORMS = ("rho_squared", "rho_product")
+KERNEL_NAMES = ("cubic_spline", "wendland_c2")
 
 
 class SceneError(Exception):
@@ -125,7 +126,8 @@ PHYSICS = [
     P("momentum", "str", "rho_squared",
       doc="momentum: rho_squared = eq. (14) p_i/rho_i^2 + p_j/rho_j^2; rho_product = eq. (13)",
       choices=MOMENTUM_FORMS),
-    P("kernel", "str", "cubic_spline", doc="smoothing kernel, eq. (9)", choices=("cubic_spline",)),
+    P("kernel", "str", "cubic_spline", doc="smoothing kernel: cubic_spline = eq. (9); wendland_c2 = Wendland (1995) C2",
+      choices=KERNEL_NAMES),
     P("tension", "str", "keep", doc="negative EOS pressure: keep, or clip to 0 (no tension)", choices=("keep", "clip")),
 ]
 TIME = [
@@ -439,7 +441,10 @@ def _parse_path(path: str):
 
 
 def apply_override(raw: dict, assignment: str) -> None:
-    """Apply one `section.key=value` to the raw TOML dict; value parsed as TOML (else string)."""
+    """Apply one `section.key=value` to the raw TOML dict; value parsed as TOML (else string).
+
+    `effects.NAME=off` removes the effect table NAME; `effects.NAME={...}` sets a whole table.
+    """
     if "=" not in assignment:
         raise ValueError(f"--set {assignment!r}: expected section.key=value")
     path, _, text = assignment.partition("=")
@@ -448,6 +453,12 @@ def apply_override(raw: dict, assignment: str) -> None:
     except tomllib.TOMLDecodeError:
         value = text.strip()
     parts = _parse_path(path.strip())
+    if len(parts) == 2 and parts[0] == "effects" and value == "off":
+        # `effects.NAME=off` removes an effect table (an effect is always a table, never "off").
+        eff = raw.get("effects")
+        if isinstance(eff, dict):
+            eff.pop(parts[1], None)
+        return
     node = raw
     for i, part in enumerate(parts[:-1]):
         nxt = parts[i + 1]
