@@ -121,13 +121,15 @@ PHYSICS = [
     P("c0", "float", None, "m/s", "speed of sound (default 10 x max(sqrt(2 g H), |v0|, body speed))",
       lo=0.0, lo_open=True),
     P("gamma", "float", 7.0, "", "Tait EOS exponent", lo=1.0, hi=10.0),
-    P("density", "str", "continuity", doc="density: continuity eq. (10), summation (11), Shepard (12)",
+    P("density", "str", "continuity", doc="density: continuity eq. (10), summation (11), or continuity"
+      " re-initialised by the Shepard sum (12) every shepard_every steps",
       choices=DENSITY_FORMS),
     P("momentum", "str", "rho_squared",
       doc="momentum: rho_squared = eq. (14) p_i/rho_i^2 + p_j/rho_j^2; rho_product = eq. (13)",
       choices=MOMENTUM_FORMS),
     P("kernel", "str", "cubic_spline", doc="smoothing kernel: cubic_spline = eq. (9); wendland_c2 = Wendland (1995) C2",
       choices=KERNEL_NAMES),
+    P("shepard_every", "int", 20, "", "steps between Shepard re-initialisations (density = shepard)", lo=1, hi=10000),
     P("tension", "str", "keep", doc="negative EOS pressure: keep, or clip to 0 (no tension)", choices=("keep", "clip")),
 ]
 TIME = [
@@ -241,6 +243,7 @@ class Physics:
     density: str
     momentum: str
     kernel: str
+    shepard_every: int
     tension: str
 
 

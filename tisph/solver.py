@@ -62,6 +62,12 @@ class Simulation:
         self.B = d.B
         self.gamma = scene.physics.gamma
         self.density_form = scene.physics.density
+        # Shepard (eq. 12) as a re-initialisation of the continuity density every
+        # `shepard_every` steps (Colagrossi & Landrini 2003): on its own, eq. (12) with the
+        # lagged rho_j returns rho0 for any particle arrangement (no pressure response).
+        self.continuity = self.density_form in ("continuity", "shepard")
+        self.shepard_every = scene.physics.shepard_every
+        self._launches = 0
         self.momentum_form = scene.physics.momentum
         self.clip_tension = scene.physics.tension == "clip"
         self.cfl = scene.time.cfl
@@ -274,7 +280,7 @@ class Simulation:
         self._end_step_bodies()
         self._refresh_p_rho2()
         self.grid.build(self.x)
-        if self.density_form != "continuity":
+        if self.density_form == "summation":
             self._compute_density()
         self._compute_wall_pressure()
         self._compute_forces()
@@ -354,7 +360,7 @@ class Simulation:
             self.x[i] += 0.5 * dt * self._drift_velocity(i)
             self.v_prev[i] = self.v[i]
             self.v[i] += 0.5 * dt * self.a[i]
-            if ti.static(self.density_form == "continuity"):
+            if ti.static(self.continuity):
                 self.rho_prev[i] = self.rho[i]
                 self.rho[i] += 0.5 * dt * self.drho[i]
                 self._set_pressure(i, self.eos(self.rho[i]))
@@ -371,7 +377,8 @@ class Simulation:
 
     @ti.kernel
     def _compute_density(self):
-        """Density by summation, eq. (11), or normalised (Shepard) summation, eq. (12).
+        """Density by summation, eq. (11), or normalised (Shepard) summation, eq. (12)
+        (the latter as the periodic filter of the continuity density).
 
         Plain summation underestimates density at a free surface (missing neighbours);
         its pressure is clipped at zero there (Becker & Teschner 2007), Shepard needs no clip.
@@ -454,7 +461,7 @@ class Simulation:
                 acc += e.pair_acc(self, i, j, xij, r, gw)
             for d in ti.static(range(self.dim)):
                 ret[d] += acc[d]
-            if ti.static(self.density_form == "continuity"):
+            if ti.static(self.continuity):
                 # eq. (10): d rho_i/dt = sum_j m_j v_ij . grad_i W_ij
                 ret[self.dim] += self.m * (self.v[i] - self.v[j]).dot(gw)
             for e in ti.static(self.fx_pair_drho):
@@ -521,7 +528,7 @@ class Simulation:
             dt = self.clock[DT]
             self.v[i] = self.v_prev[i] + dt * self.a[i]
             self.x[i] += 0.5 * dt * self._drift_velocity(i)
-            if ti.static(self.density_form == "continuity"):
+            if ti.static(self.continuity):
                 self.rho[i] = self.rho_prev[i] + dt * self.drho[i]
                 self._set_pressure(i, self.eos(self.rho[i]))
             for e in ti.static(self.fx_post_correct):
@@ -637,11 +644,16 @@ class Simulation:
     def _step(self):
         self._predict()
         self.grid.build(self.x)
-        if self.density_form != "continuity":
+        if self.density_form == "summation":
             self._compute_density()
         self._compute_wall_pressure()
         self._compute_forces()
         self._correct()
+        self._launches += 1
+        if self.density_form == "shepard" and self._launches % self.shepard_every == 0:
+            # Filter rho^{n+1}; the grid of the half step serves (particles moved by
+            # dt/2 v, far less than a cell).
+            self._compute_density()
 
     # ------------------------------------------------------------------ driving (host)
     def warmup(self):
@@ -674,6 +686,7 @@ class Simulation:
         out.update(self._step_state())
         out["t_host"] = np.float64(self.t)
         out["steps"] = np.int64(self.steps)
+        out["launches"] = np.int64(self._launches)
         out["guard"] = self.guard.to_numpy()
         for k, f in enumerate(self.particle_fields[len(self._core_fields):]):
             out[f"effect_{k}"] = f.to_numpy()
@@ -697,6 +710,7 @@ class Simulation:
             f.from_numpy(z[f"effect_{k}"])
         self.t = float(z["t_host"])
         self.steps = int(z["steps"])
+        self._launches = int(z["launches"])
 
     def advance_to(self, t_stop: float) -> int:
         """Advance to exactly t_stop (the last steps are clipped); return the steps taken."""
