@@ -256,3 +256,55 @@ def write_rows(rows: list[dict], path: Path, fields: list[str]) -> None:
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     tmp.replace(path)
+
+
+# ---------------------------------------------------------------- the peer, side by side
+PEER_FIELDS = ["dx", "sim_time", "tisph_fluid", "tisph_steps", "tisph_wall_seconds", "tisph_pps",
+               "peer_fluid", "peer_boundary", "peer_steps", "peer_wall_seconds", "peer_pps", "ratio"]
+
+
+def bench_sim_time(scene_spec: dict, sim_time: float) -> dict:
+    """tisph on a case for `sim_time` simulated seconds after warm-up (stepping time only)."""
+    import taichi as ti
+
+    from .solver import Simulation
+
+    sim = Simulation(from_dict(scene_spec, "<bench>"))
+    sim.warmup()
+    ti.sync()
+    t0 = time.perf_counter()
+    sim.advance_to(sim_time)
+    ti.sync()
+    wall = time.perf_counter() - t0
+    out = {"fluid": sim.nf, "steps": sim.steps, "wall_seconds": wall, "pps": sim.nf * sim.steps / wall}
+    sim.close()
+    return out
+
+
+def peer_comparison(rows: list[dict], peer, sim_time: float = 0.2, threads: int = 2) -> list[dict]:
+    """The 2D dam-break cases of `rows` (or 2 and 0.5 cm) run for the same simulated time by
+    tisph and by SPlisHSPlasH (tisph.peer), one after the other in this one command."""
+    dxs = [float(r["case"][3:]) for r in rows if r["case"].startswith("2d:")] or [0.02, 0.005]
+    out = []
+    for dx in dxs:
+        ours = bench_sim_time(dam_break_2d(dx), sim_time)
+        theirs = peer.run_splishsplash(dx, sim_time=sim_time, threads=threads)
+        out.append({"dx": dx, "sim_time": sim_time, "tisph_fluid": ours["fluid"], "tisph_steps": ours["steps"],
+                    "tisph_wall_seconds": ours["wall_seconds"], "tisph_pps": ours["pps"],
+                    "peer_fluid": theirs["fluid_particles"], "peer_boundary": theirs["boundary_particles"],
+                    "peer_steps": theirs["steps"], "peer_wall_seconds": theirs["wall_seconds"],
+                    "peer_pps": theirs["particle_steps_per_second"],
+                    "ratio": ours["pps"] / theirs["particle_steps_per_second"]})
+    return out
+
+
+def peer_markdown(rows: list[dict]) -> str:
+    lines = ["| dx (m) | simulated (s) | tisph fluid | tisph steps | tisph wall (s) | tisph M p-steps/s |"
+             " SPlisHSPlasH fluid | its steps | its wall (s) | its M p-steps/s | ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['dx']:g} | {r['sim_time']:g} | {r['tisph_fluid']} | {r['tisph_steps']} |"
+                     f" {r['tisph_wall_seconds']:.2f} | {r['tisph_pps'] / 1e6:.2f} | {r['peer_fluid']} |"
+                     f" {r['peer_steps']} | {r['peer_wall_seconds']:.2f} | {r['peer_pps'] / 1e6:.2f} |"
+                     f" {r['ratio']:.2f}x |")
+    return "\n".join(lines)

@@ -250,7 +250,12 @@ def cmd_bench_throughput(args) -> int:
     if args.peer:
         from . import peer
 
-        prows = bench.peer_comparison(rows, peer, sim_time=args.peer_time)
+        try:
+            prows = bench.peer_comparison(rows, peer, sim_time=args.peer_time)
+        except peer.PeerError as e:
+            raise UsageError(f"--peer splishsplash: {e}") from None
+        if args.out is not None:
+            bench.write_rows(prows, Path(args.out) / "bench_peer.csv", bench.PEER_FIELDS)
         print()
         print(bench.peer_markdown(prows))
         table += "\n\n" + bench.peer_markdown(prows)
