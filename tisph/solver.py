@@ -720,9 +720,11 @@ class Simulation:
         # The device keeps its own float32 clock between output times (the host never
         # rewrites it mid-interval), so a run continued from a snapshot repeats exactly.
         # Done is decided as on the device: t_stop - t <= 1e-3 dt.
-        while t_stop - float(clock[T]) > 1e-3 * float(clock[DT_NEXT]):
+        # The test is the device's own, in float32 on the float32 clock and t_stop; a batch
+        # that recorded a zero step also means the device has arrived.
+        while clock[T_STOP] - clock[T] > np.float32(1e-3) * clock[DT_NEXT]:
             dt_est = max(float(clock[DT_NEXT]), 1e-12)
-            n = int(min(BATCH, max(1, math.ceil((t_stop - float(clock[T])) / dt_est))))
+            n = int(min(BATCH, max(1, math.ceil(float(clock[T_STOP] - clock[T]) / dt_est))))
             self.batch_k[None] = 0
             for _ in range(n):
                 self._step()
@@ -730,6 +732,8 @@ class Simulation:
             taken += int(np.count_nonzero(dts > 0.0))
             self.t += float(dts.astype(np.float64).sum())
             clock = self.clock.to_numpy()
+            if np.any(dts <= 0.0):
+                break
         self.t = float(t_stop)
         self.clock[T] = float(t_stop)
         self.steps += taken
