@@ -145,7 +145,7 @@ def test_full_peer_run_is_sane():
     between Martin & Moyce (allowing their release-time uncertainty, dT = 0.3) and Ritter's
     dry-bed bound 1 + 2T."""
     dx, t_end = 0.02, 0.5
-    r = peer.run_splishsplash(dx, t_end, threads=2, quiet=True)
+    r = peer.run_splishsplash(dx, t_end, threads=2, omp_wait_policy="PASSIVE", quiet=True)
     case = peer.DamBreakCase(dx)
     assert r["code"] == "SPlisHSPlasH" and r["version"] == peer.VERSION
     assert r["fluid_particles"] == 2601

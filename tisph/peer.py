@@ -2,7 +2,7 @@
 
 `run_splishsplash(dx, sim_time)` installs PyPI `pysplishsplash==2.19.0` into a private
 virtual environment (once), writes a scene for it, runs `peer_driver.py` there in a
-subprocess and returns its counts, steps and throughput. Nothing here imports taichi.
+subprocess and returns its counts, steps and throughput. This module does not use taichi.
 
 The case (`DamBreakCase`), mapped onto SPlisHSPlasH's scene and parameters:
 
@@ -22,8 +22,8 @@ The case (`DamBreakCase`), mapped onto SPlisHSPlasH's scene and parameters:
 - EOS. SPlisHSPlasH's WCSPH (Becker & Teschner 2007) sets
   p = stiffness ((rho/rho0)^exponent - 1), with rho clamped below at rho0 (TimeStepWCSPH),
   i.e. the Tait EOS p = B ((rho/rho0)^gamma - 1) (Monaghan 1994; paper.md): stiffness = B =
-  c0^2 rho0 / gamma (Pa), exponent = gamma = 7, c0 = 10 sqrt(2 g H), H = 1 m. (tisph does
-  not clamp: the peer has no tension.)
+  c0^2 rho0 / gamma (Pa), exponent = gamma = 7, c0 = 10 sqrt(2 g H), H = 1 m. (tisph's
+  EOS keeps negative pressures in the fluid; the peer's has none.)
 - Viscosity. tisph's artificial viscosity alpha corresponds to the kinematic viscosity
   nu = alpha h c0 / (2 (d + 2)) (Monaghan 1992; tisph.scene uses the same relation).
   SPlisHSPlasH's "Standard viscosity" is a_i = 2 (d + 2) nu sum_j (m_j/rho_j)
@@ -41,8 +41,8 @@ The case (`DamBreakCase`), mapped onto SPlisHSPlasH's scene and parameters:
 OpenMP. OMP_NUM_THREADS = threads. `omp_wait_policy` (None: OpenMP's default, which spins
 at barriers) is passed as OMP_WAIT_POLICY: on a machine whose cores are shared with other
 jobs, spinning threads lose their slices and SPlisHSPlasH runs several times slower
-(measured: 0.075 vs 0.95 M particle-steps/s at 2601 particles, load 6 on 2 cores), so the
-load average before and after the run is recorded with the result.
+(measured at 2601 particles, load 8 on 2 cores: 0.055 M particle-steps/s with the default,
+0.73 M with PASSIVE), so the load average before and after the run is kept in the result.
 
 Timing, as tisph bench: steady state after set-up. The driver counts the solver's time
 steps in its per-step callback and sums the dt each one used (float64); the wall clock
