@@ -119,6 +119,12 @@ def test_environment_for_the_peer(monkeypatch):
     assert peer.cache_dir() == Path("/tmp/x-peer")
 
 
+def test_solver_timings_are_read_from_its_exit_report():
+    lines = ["splishsplash: Average time: SimStep: 3.96299 ms", "Average time: neighborhood_search: 2.3 ms",
+             "Time sum: SimStep: 1933.9 ms", "Average time: SimStep: 9 ms"]
+    assert peer.solver_timings(lines) == {"SimStep": 3.96299, "neighborhood_search": 2.3}
+
+
 def test_bad_requests_fail_with_a_reason(tmp_path):
     with pytest.raises(peer.PeerError, match="sim_time"):
         peer.run_splishsplash(0.02, 0.0, venv_root=tmp_path)
@@ -156,6 +162,7 @@ def test_full_peer_run_is_sane():
     assert r["max_dt"] <= case.dt_max * (1 + 1e-6)
     assert r["steps"] >= t_end / case.dt_max
     assert r["wall_seconds"] > 0 and r["particle_steps_per_second"] > 0
+    assert "SimStep" in r["solver_timings_ms"]
     applied = r["settings"]["applied"]
     assert applied["stiffness"] == pytest.approx(case.B, rel=1e-6)
     assert applied["viscosity"] == pytest.approx(case.nu, rel=1e-6)

@@ -57,6 +57,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -286,7 +287,7 @@ def _log(msg: str, quiet: bool) -> None:
 
 def _run_streamed(cmd, env, quiet: bool, prefix: str, timeout: float | None = None):
     """Run cmd, copying its output lines to stderr; return (returncode, last lines)."""
-    tail: deque = deque(maxlen=40)
+    tail: deque = deque(maxlen=80)
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, errors="replace", bufsize=1)
     deadline = None if timeout is None else time.monotonic() + timeout
@@ -380,7 +381,8 @@ def run_splishsplash(dx: float, sim_time: float = 0.5, threads: int = 2, *, case
     Returns code, version, fluid_particles, boundary_particles, steps, timed_steps,
     mean_dt, simulated_time, wall_seconds (stepping only), setup_seconds,
     particle_steps_per_second, settings (what was asked and what the solver reports),
-    sanity (final max speed, front, energies, density error, lost particles), load_average.
+    sanity (final max speed, front, energies, density error, lost particles), load_average,
+    solver_timings_ms (SPlisHSPlasH's own per-call averages, e.g. neighborhood_search).
     Raises PeerError with the reason when the peer cannot be installed or run.
     """
     if not (sim_time > 0 and math.isfinite(sim_time)):
@@ -428,6 +430,7 @@ def run_splishsplash(dx: float, sim_time: float = 0.5, threads: int = 2, *, case
                            if "peer_driver: error: " in ln), " | ".join(tail[-5:]))
             raise PeerError(f"SPlisHSPlasH run failed (exit status {rc}): {reason}")
         res = json.loads(result_file.read_text())
+    res["solver_timings_ms"] = solver_timings(tail)
     res["settings"]["case"] = dataclasses.asdict(case) | {
         "h": case.h, "particle_radius": case.particle_radius, "support_radius": 2.0 * case.h, "c0": case.c0,
         "B": case.B, "nu": case.nu, "dt_max": case.dt_max}
@@ -436,6 +439,17 @@ def run_splishsplash(dx: float, sim_time: float = 0.5, threads: int = 2, *, case
     res["settings"]["ld_preload"] = preload
     res["load_average"] = {"before": load_before, "after": load_after}
     return res
+
+
+def solver_timings(lines) -> dict:
+    """SPlisHSPlasH's own averages per call, printed at exit ("Average time: NAME: X ms"),
+    e.g. SimStep, neighborhood_search, computeNonPressureForces (warm-up step included)."""
+    out = {}
+    for line in lines:
+        m = re.search(r"Average time: (.+): ([0-9.eE+-]+) ms", line)
+        if m:
+            out.setdefault(m.group(1).strip(), float(m.group(2)))
+    return out
 
 
 def load_average() -> list | None:

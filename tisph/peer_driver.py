@@ -211,6 +211,7 @@ def main(job_path, result_path):
     with open(tmp, "w") as f:
         json.dump(result, f, indent=1)
     os.replace(tmp, result_path)
+    base.cleanup()  # prints SPlisHSPlasH's timing averages
 
 
 if __name__ == "__main__":
