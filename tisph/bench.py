@@ -143,8 +143,10 @@ G = 9.81
 def dam_break_2d(dx: float, end_time: float = 1.0) -> dict:
     """The benchmark dam break: a square 1 m column in a 4 m x 2 m tank (issue 7), the
     same case `tisph bench --peer splishsplash` builds for SPlisHSPlasH."""
+    # 1 m column counted the paper's way: (1 m / dx + 1)^2 particles (2601, 10201, 40401),
+    # as SPlisHSPlasH's block in tisph.peer.
     return {"name": f"dam_break_2d_{dx:g}", "dim": 2, "dx": dx, "end_time": end_time,
-            "fluid": [{"min": [0.0, 0.0], "max": [1.0, 1.0]}],
+            "fluid": [{"min": [0.0, 0.0], "max": [1.0 + dx, 1.0 + dx]}],
             "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": [4.0, 2.0]}],
             "physics": {"c0": 10.0 * (2 * G * 1.0) ** 0.5},
             "effects": {"gravity": {"kind": "uniform", "g": [0.0, -G]},
