@@ -7,7 +7,7 @@ inside its one neighbour loop (hooks `pair_*`) and its per-particle updates, so 
 pairwise effects still cost one traversal, and the step is specialised once per scene.
 
 Hooks (all optional; the solver looks them up by name). i is a fluid particle, j any
-neighbour (fluid or boundary: `sim.kind[j]` tells), x_ij = x_i - x_j, gw = grad_i W_ij:
+neighbour (fluid when j < sim.nf, else boundary; bodies from sim.nbody0 on), x_ij = x_i - x_j, gw = grad_i W_ij:
 - `pair_acc(sim, i, j, x_ij, r, gw) -> vec`: acceleration of i due to j.
 - `pair_drho(sim, i, j, x_ij, r, gw) -> scalar`: added to d rho_i/dt (continuity only).
 - `pair_extra(sim, i, j, x_ij, r, gw) -> ti.Vector(n_extra)` with attribute `n_extra`:
@@ -28,7 +28,6 @@ Per-particle state comes from `sim.add_particle_field(...)`, single values from
 
 import taichi as ti
 
-FLUID = 0  # sim.kind of a fluid particle (tisph.solver.FLUID)
 
 
 @ti.data_oriented
@@ -133,7 +132,7 @@ class DensityDiffusion:
     @ti.func
     def pair_drho(self, sim: ti.template(), i, j, xij, r, gw):
         out = 0.0
-        if sim.kind[j] == FLUID:
+        if j < sim.nf:  # fluid (particles are stored fluid first)
             drho = sim.rho[j] - sim.rho[i]
             if ti.static(self.hydrostatic):
                 g_xji = -ti.Vector(sim.g, dt=ti.f32).dot(xij)
@@ -172,7 +171,7 @@ class InternalEnergy:
     def pair_extra(self, sim: ti.template(), i, j, xij, r, gw):
         vij = sim.v[i] - sim.v[j]
         w = 0.5
-        if sim.kind[j] != FLUID:
+        if j >= sim.nf:  # a boundary particle (stored after the fluid)
             w = 1.0
         de = sim.m * sim.pressure_coef(i, j, self.form) * vij.dot(gw)
         for e in ti.static(sim.fx_pair_acc):
@@ -226,7 +225,7 @@ class TensileCorrection:
     @ti.func
     def pair_acc(self, sim: ti.template(), i, j, xij, r, gw):
         out = ti.Vector.zero(ti.f32, sim.dim)
-        if sim.kind[j] == FLUID:
+        if j < sim.nf:  # fluid (particles are stored fluid first)
             f = sim.kernel.W(r) / self.w_dx
             out = -sim.m * (self.stress(sim, i) + self.stress(sim, j)) * ti.pow(f, self.n) * gw
         return out
@@ -249,7 +248,7 @@ class XSPH:
     @ti.func
     def pair_extra(self, sim: ti.template(), i, j, xij, r, gw):
         out = ti.Vector.zero(ti.f32, sim.dim)
-        if sim.kind[j] == FLUID:
+        if j < sim.nf:  # fluid (particles are stored fluid first)
             out = sim.m / (0.5 * (sim.rho[i] + sim.rho[j])) * sim.kernel.W(r) * (sim.v[j] - sim.v[i])
         return out
 

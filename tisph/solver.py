@@ -400,7 +400,7 @@ class Simulation:
 
     @ti.func
     def _wall_task(self, i, j, xij, r, ret: ti.template()):
-        if self.kind[j] == FLUID:
+        if j < self.nf:  # fluid (stored first; an index test, no load)
             w = self.kernel.W(r)
             ret[0] += self.p[j] * w
             ret[1] += w
@@ -471,7 +471,7 @@ class Simulation:
                 for q in ti.static(range(e.n_extra)):
                     ret[e.extra_offset + q] += ex[q]
             if ti.static(self.n_bodies > 0):
-                if self.kind[j] == BODY:
+                if j >= self.nbody0:  # a moving-body particle (stored last)
                     ret[self.work_slot] += acc.dot(self.v[j])
 
     @ti.kernel
