@@ -91,7 +91,7 @@ def test_bench_throughput_small_case(tmp_path, capsys):
     code = cli.main(["bench", "--sizes", "2d:0.05", "--steps", "5", "--out", str(tmp_path)])
     assert code == 0
     out = capsys.readouterr().out
-    assert "| 2d:0.05 | 400 |" in out
+    assert "| 2d:0.05 | 441 |" in out  # (1 m / dx + 1)^2 particles, as the peer counts them
     rows = list(csv.DictReader(open(tmp_path / "bench.csv")))
     r = rows[0]
     assert int(r["steps"]) == 5 and float(r["particle_steps_per_second"]) > 0
