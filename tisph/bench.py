@@ -68,7 +68,9 @@ def _time_steps(sim, steps: int) -> float:
 
     ti.sync()
     t0 = time.perf_counter()
-    sim.clock[2] = 1e30  # T_STOP far away: no step is clipped
+    from .solver import T_STOP
+
+    sim.clock[T_STOP] = 1e30  # far away: no step is clipped
     for _ in range(steps):
         sim.batch_k[None] = 0
         sim._step()

@@ -87,7 +87,7 @@ def warnings(s) -> list[str]:
     if s.derived.c0 < 10 * s.derived.u_max * 0.999:
         out.append(f"c0 = {s.derived.c0:.3g} m/s is below 10 x u_max = {10 * s.derived.u_max:.3g} m/s:"
                    " density errors above 1% are expected")
-    if s.physics.density == "summation" and any(True for _ in s.fluids):
+    if s.physics.density == "summation":
         out.append("plain summation density underestimates density at free surfaces; pressure is clipped at 0")
     return out
 
