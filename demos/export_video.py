@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import tisph  # noqa: E402
 from tisph import render, video  # noqa: E402
+from tisph.solver import Periodic, run_events  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,7 +40,7 @@ def main(argv=None) -> int:
 
     stop = (lambda s: s.steps >= args.max_steps) if args.max_steps else None
     try:
-        video.run_events(sim, args.until, [video.Periodic(1.0 / fps, frame)], should_stop=stop)
+        run_events(sim, args.until, [Periodic(1.0 / fps, frame)], should_stop=stop)
     except BaseException:
         writer.abort()
         raise

@@ -94,7 +94,8 @@ def warnings(s) -> list[str]:
 
 def cmd_run(args) -> int:
     from .output import Progress, RunWriter
-    from .video import AtTimes, Periodic, check_video_args, run_events
+    from .solver import AtTimes, Periodic, run_events
+    from .video import check_video_args
 
     s = _load(args)
     until = args.until if args.until is not None else s.end_time

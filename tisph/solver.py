@@ -739,27 +739,19 @@ class Simulation:
         self.steps += taken
         return taken
 
-    def run(self, until: float | None = None, every: float | None = None, on_output=None, should_stop=None,
-            emit_start: bool | None = None):
-        """Advance to `until` (default: the scene's end time), calling on_output(self) at the
-        start (by default only before the first step) and every `every` seconds (default:
-        the scene's output interval); stop early when should_stop(self) is true."""
+    def run(self, until: float | None = None, every: float | None = None, on_output=None, should_stop=None):
+        """Advance to `until` (default: the scene's end time), stopping every `every` seconds
+        (default: the scene's output interval) and at `until` to call on_output(self), also
+        once before the first step; stop early when should_stop(self) is true."""
         until = self.scene.end_time if until is None else float(until)
         every = self.scene.output.interval if every is None else float(every)
-        if on_output is not None and (self.steps == 0 if emit_start is None else emit_start):
+        if on_output is not None and self.steps == 0:
             on_output(self)
             if should_stop is not None and should_stop(self):
                 return self
-        k = int(math.floor(self.t / every + 1e-9)) + 1
-        while self.t < until - 1e-12:
-            target = min(until, k * every)
-            self.advance_to(target)
-            k += 1
-            if on_output is not None:
-                on_output(self)
-            if should_stop is not None and should_stop(self):
-                break
-        return self
+        callback = on_output if on_output is not None else (lambda sim: None)
+        return run_events(self, until, [Periodic(every, callback, end=until, start=self.t, after_start=True)],
+                          should_stop=should_stop)
 
     # ------------------------------------------------------------------ diagnostics
     @ti.kernel
@@ -908,3 +900,63 @@ class Simulation:
         if getattr(self, "_tree", None) is not None:
             self._tree.destroy()
             self._tree = None
+
+
+# ---------------------------------------------------------------------- scheduling (host)
+class Periodic:
+    """Event times 0, every, 2 every, ... (the k-th computed as k * every: no drift), and
+    `end` itself when given and not on that grid (as Simulation.run's last output)."""
+
+    def __init__(self, every: float, callback, end: float | None = None, start: float = 0.0,
+                 after_start: bool = False):
+        self.every = float(every)
+        self.callback = callback
+        self.end = end
+        # The first event at `start` itself (a resumed run writes its first row there), or,
+        # with after_start, at the first grid time after it.
+        k = start / self.every
+        self.k = int(math.floor(k + 1e-9)) + 1 if after_start else int(math.ceil(k - 1e-9))
+        self.done_end = False
+
+    def next_time(self) -> float:
+        t = self.k * self.every
+        if self.end is not None and t > self.end + 1e-9 * max(1.0, self.end):
+            return math.inf if self.done_end else self.end
+        return t
+
+    def fire(self, sim) -> None:
+        if self.end is not None and abs(self.next_time() - self.end) <= 1e-9 * max(1.0, self.end):
+            self.done_end = True
+        self.callback(sim)
+        self.k += 1
+
+
+class AtTimes:
+    """Event times from a sorted list."""
+
+    def __init__(self, times, callback):
+        self.times = sorted(float(t) for t in times)
+        self.callback = callback
+        self.k = 0
+
+    def next_time(self) -> float:
+        return self.times[self.k] if self.k < len(self.times) else math.inf
+
+    def fire(self, sim) -> None:
+        self.callback(sim)
+        self.k += 1
+
+
+def run_events(sim, until: float, events, should_stop=None, tol: float = 1e-9):
+    """Advance `sim` to `until`, stopping exactly at every event time (advance_to) and
+    firing the events due there, in the order given. Events at t <= sim.t fire first."""
+    until = float(until)
+    while True:
+        for e in events:
+            while e.next_time() <= sim.t + tol and e.next_time() <= until + tol:
+                e.fire(sim)
+        if sim.t >= until - tol or (should_stop is not None and should_stop(sim)):
+            break
+        target = min([until] + [e.next_time() for e in events])
+        sim.advance_to(target)
+    return sim

@@ -1,8 +1,8 @@
 """Video export: frames sampled at the video's fps in simulated time, streamed to ffmpeg.
 
-`run_events` advances a simulation with `advance_to` to the next of several event times
-(output rows, video frames, snapshots), so frames fall exactly on t = k / fps however the
-adaptive time step goes. `VideoWriter` streams each frame to imageio-ffmpeg's bundled
+`FrameRecorder.event()` is a `tisph.solver.Periodic` event for `tisph.solver.run_events`,
+which lands on every event time with `advance_to`, so frames fall exactly on t = k / fps
+however the adaptive time step goes. `VideoWriter` streams each frame to imageio-ffmpeg's bundled
 ffmpeg (H.264 mp4, or a GIF with a palette made per frame); nothing is kept in memory,
 and the file appears under its name only when complete (written as NAME.part.EXT first).
 """
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .cli import UsageError
+from .solver import Periodic
 
 FORMATS = (".mp4", ".gif")
 DEFAULT_FPS = 30.0
@@ -111,61 +112,6 @@ class VideoWriter:
                 pass
             self._gen = None
         self.part.unlink(missing_ok=True)
-
-
-class Periodic:
-    """Event times 0, every, 2 every, ... (the k-th computed as k * every: no drift), and
-    `end` itself when given and not on that grid (as Simulation.run's last output)."""
-
-    def __init__(self, every: float, callback, end: float | None = None, start: float = 0.0):
-        self.every = float(every)
-        self.callback = callback
-        self.end = end
-        self.k = int(math.ceil(start / self.every - 1e-9))  # a resumed run starts at its time
-        self.done_end = False
-
-    def next_time(self) -> float:
-        t = self.k * self.every
-        if self.end is not None and t > self.end + 1e-9 * max(1.0, self.end):
-            return math.inf if self.done_end else self.end
-        return t
-
-    def fire(self, sim) -> None:
-        if self.end is not None and abs(self.next_time() - self.end) <= 1e-9 * max(1.0, self.end):
-            self.done_end = True
-        self.callback(sim)
-        self.k += 1
-
-
-class AtTimes:
-    """Event times from a sorted list."""
-
-    def __init__(self, times, callback):
-        self.times = sorted(float(t) for t in times)
-        self.callback = callback
-        self.k = 0
-
-    def next_time(self) -> float:
-        return self.times[self.k] if self.k < len(self.times) else math.inf
-
-    def fire(self, sim) -> None:
-        self.callback(sim)
-        self.k += 1
-
-
-def run_events(sim, until: float, events, should_stop=None, tol: float = 1e-9):
-    """Advance `sim` to `until`, stopping exactly at every event time (advance_to) and
-    firing the events due there, in the order given. Events at t <= sim.t fire first."""
-    until = float(until)
-    while True:
-        for e in events:
-            while e.next_time() <= sim.t + tol and e.next_time() <= until + tol:
-                e.fire(sim)
-        if sim.t >= until - tol or (should_stop is not None and should_stop(sim)):
-            break
-        target = min([until] + [e.next_time() for e in events])
-        sim.advance_to(target)
-    return sim
 
 
 def frame_count(until: float, fps: float) -> int:
