@@ -73,14 +73,14 @@ def run_case(scene: dict, until=None):
 
 def with_defaults(scene: dict) -> dict:
     """The case with the effect tables every built-in scene carries (artificial viscosity,
-    density diffusion, artificial stress; read from assets/scenes/dam_break.toml)."""
+    density diffusion, artificial stress, wall force; read from assets/scenes/dam_break.toml)."""
     import tomllib
 
     from tisph.data import scenes_dir
 
     builtin = tomllib.loads((scenes_dir() / "dam_break.toml").read_text())["effects"]
     s = copy.deepcopy(scene)
-    for family in ("artificial_viscosity", "density_diffusion", "tensile_correction"):
+    for family in ("artificial_viscosity", "density_diffusion", "tensile_correction", "wall_force"):
         s["effects"][family] = dict(builtin[family])
     return s
 

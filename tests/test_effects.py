@@ -24,6 +24,7 @@ TABLES = {
     "energy": ({"kind": "rho_squared"}, 2),
     "tensile_correction": ({"kind": "monaghan2000"}, 0),
     "xsph": ({"kind": "monaghan1989"}, 1),
+    "wall_force": ({"kind": "lennard_jones"}, 0),
 }
 
 
@@ -468,3 +469,49 @@ def test_artificial_stress_for_compression_keeps_still_water_on_its_lattice():
         sim.close()
     assert rms[0.02] < 1.5e-3, rms
     assert rms[0.0] > 3e-3, rms
+
+
+def test_wall_force_is_its_law_on_a_face_an_edge_and_away():
+    """effects.wall_force alone (no gravity, zero pressure, so the Adami wall exerts
+    nothing): a = D [(d0/d)^12 - (d0/d)^4] n / d within d0 = dx/4 of a block, with n the
+    face normal above the face and radial off the corner, and nothing at dx/2 (where water
+    at rest lies) or far away. Against the formula in numpy: float32 round-off (measured
+    relative error < 1e-5; bound 1e-4)."""
+    dx, c0 = 0.02, 20.0
+    lo, hi = np.array([0.4, 0.0]), np.array([0.6, 0.2])
+    raw = {"dim": 2, "dx": dx, "end_time": 1.0,
+           "fluid": [{"min": [0.1, 0.3], "max": [0.1 + 4 * dx, 0.3 + dx], "pressure": "zero"}],
+           "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": [1.0, 0.6]},
+                    {"kind": "box", "min": list(lo), "max": list(hi)}],
+           "physics": {"c0": c0, "density": "continuity", "momentum": "rho_squared"},
+           "effects": {"wall_force": {"kind": "lennard_jones"}}}
+    sim = _sim(from_dict(raw))
+    assert sim.nf == 4
+    u = 1.0 / np.sqrt(2.0)
+    x = np.array([[0.5, 0.2 + 0.1 * dx],                               # above the top face
+                  [0.4 - 0.15 * dx * u, 0.2 + 0.15 * dx * u],           # off the top-left corner
+                  [0.5 + 3 * dx, 0.2 + 0.5 * dx],                       # where water at rest lies
+                  [0.2, 0.45]])                                         # far from every solid
+    st = sim.state()
+    xs = st["x"].copy()
+    xs[:4] = x
+    sim.x.from_numpy(xs.astype(np.float32))
+    sim.v.from_numpy(np.zeros_like(st["v"]))
+    sim.rho.from_numpy(np.full(sim.N, 1000.0, np.float32))
+    sim.p.from_numpy(np.zeros(sim.N, np.float32))
+    sim.equations.refresh_p_rho2()
+    sim.grid.build(sim.x)
+    sim.walls.compute_wall_pressure()
+    sim.equations.compute_forces()
+    a = sim.a.to_numpy()[:4].astype(np.float64)
+    D, d0 = (c0 / 10.0) ** 2, 0.25 * dx
+    expected = np.zeros((4, 2))
+    for k in range(4):
+        dvec = x[k] - np.clip(x[k], lo, hi)
+        d = np.linalg.norm(dvec)
+        if d < d0:
+            expected[k] = D * ((d0 / d) ** 12 - (d0 / d) ** 4) * dvec / d ** 2
+    assert np.all(expected[:2, 1] > 0) and expected[1, 0] < 0  # up off the face; up-left off the corner
+    assert np.abs(a - expected).max() <= 1e-4 * np.abs(expected).max(), (a, expected)
+    assert np.all(a[2:] == 0.0)
+    sim.close()

@@ -116,6 +116,49 @@ def test_hard_case_with_the_default_physics(name):
     sim.close()
 
 
+EDGE_BLOCK = ([0.3, 0.09, 0.0], [0.42, 0.21, 0.12])
+
+
+def edge_jet_scene():
+    """A 3D jet (6 x 6 x 6 particles at 2 cm, 3 m/s, zero pressure) driven at a box's top
+    corner: its centre line meets the front face's top edge, half of it the vertical edge,
+    so it splits over the top face and around the side in thin sheets. Default physics."""
+    return with_defaults({
+        "dim": 3, "dx": 0.02, "end_time": 0.12,
+        "fluid": [{"min": [0.10, 0.03, 0.06], "max": [0.22, 0.15, 0.18], "velocity": [3.0, 0.0, 0.0],
+                   "pressure": "zero"}],
+        "wall": [{"kind": "tank", "min": [0.0, -0.06, 0.0], "max": [0.7, 0.36, 0.4]},
+                 {"kind": "box", "min": EDGE_BLOCK[0], "max": EDGE_BLOCK[1]}],
+        "effects": {"gravity": {"kind": "uniform", "g": [0.0, 0.0, -G]}},
+        "output": {"interval": 0.005}})
+
+
+def test_jet_into_a_block_edge_keeps_centres_off_the_faces():
+    """Corners and edges of a block hold: no fluid centre comes closer than dx/10 to the
+    block's surface at any output, and the non-penetration guard never acts (it counts every
+    centre it puts back). Measured (default physics): closest approach 0.22 dx, no
+    correction; without the wall force (effects.wall_force off) the sheets' pressure is near
+    zero, the wall pressure does not stop them, centres sit on the faces (closest 0) and the
+    guard puts centres back 3240 times by t = 0.12 s."""
+    scene = edge_jet_scene()
+    sim = Simulation(from_dict(scene))
+    lo, hi = np.array(EDGE_BLOCK[0]), np.array(EDGE_BLOCK[1])
+    rows, closest = [], []
+
+    def record(s):
+        rows.append(s.diagnostics())
+        x = s.state()["x"][: s.nf].astype(np.float64)
+        closest.append(np.linalg.norm(np.maximum(np.maximum(lo - x, x - hi), 0.0), axis=1).min())
+
+    sim.run(on_output=record)
+    _bounds(scene, rows, energy=False)
+    assert rows[-1]["t"] == pytest.approx(0.12)
+    assert min(closest[6:]) < 1.0 * 0.02  # the jet did reach the block
+    assert min(closest) > 0.1 * 0.02, min(closest) / 0.02
+    assert rows[-1]["boundary_corrections"] == 0, rows[-1]["boundary_corrections"]
+    sim.close()
+
+
 def test_guard_puts_centres_back():
     """The non-penetration guard itself: four particles dropped in a corner cross the
     walls' surfaces in their impacts (measured: 269 corrections over 1 s); after each

@@ -394,6 +394,54 @@ class XSPH(Effect):
         return self.dv[i]
 
 
+class WallForce(Effect):
+    """A short-range repulsion of the fixed solids (tank walls, blocks) on a fluid centre that
+    comes closer than d0 to a solid's surface, of the Lennard-Jones form of Monaghan (1994),
+    J. Comput. Phys. 110, 399 (there between boundary and fluid particles):
+
+        dv_i/dt += D [(d0/d)^12 - (d0/d)^4] n / d   for 0 < d < d0,
+
+    d the distance from x_i to the nearest point of a solid box and n the unit vector from
+    that point to x_i (the face normal on a face, radial at an edge or a corner), d0 =
+    `reach` dx, D = `strength` (c0/10)^2: the square of the largest speed that the c0 rule
+    is built on (Monaghan: D of the order of the largest velocity squared). Water at rest
+    lies dx/2 from a face, beyond d0 = dx/4: the force acts only where the wall pressure
+    (Adami et al. 2012) does not stop a centre, a thin sheet near zero pressure (a jet on a
+    face or an edge), and keeps it off the face instead of leaving it to the guard. It is
+    conservative (a potential of the position). Moving bodies are left out: a gap closing
+    between a body and a wall would squeeze a particle between two stiff forces (the
+    guard's closed gap serves there).
+    """
+
+    family, kind = "wall_force", "lennard_jones"
+    params = (P("reach", "float", 0.25, "dx", "distance from a solid's surface within which the force acts",
+                lo=0.0, lo_open=True, hi=0.5),
+              P("strength", "float", 1.0, "(c0/10)^2", "D, in units of the square of the largest speed of the c0 rule",
+                lo=0.0, lo_open=True, hi=100.0))
+
+    def __init__(self, sim, reach, strength):
+        super().__init__(sim, reach=reach, strength=strength)
+        self.d0 = self.reach * sim.dx
+        self.D = self.strength * (sim.c0 / 10.0) ** 2
+        self.boxes = tuple(sim.solids.fixed_boxes)
+
+    @device.func
+    def body_acc(self, i):
+        sim = self.sim
+        out = ti.Vector.zero(ti.f32, sim.dim)
+        xi = sim.x[i]
+        for k in ti.static(range(len(self.boxes))):
+            lo = ti.Vector(self.boxes[k][0], dt=ti.f32)
+            hi = ti.Vector(self.boxes[k][1], dt=ti.f32)
+            dvec = xi - ti.min(ti.max(xi, lo), hi)  # from the box's nearest point to x_i
+            d2 = dvec.dot(dvec)
+            if d2 < self.d0 * self.d0 and d2 > 1e-12 * self.d0 * self.d0:  # d = 0: inside, the guard's
+                q2 = self.d0 * self.d0 / d2
+                q4 = q2 * q2
+                out += self.D * (q4 * q4 * q4 - q4) / d2 * dvec
+        return out
+
+
 # The registry: one line per effect kind.
 EFFECTS = (
     Gravity,
@@ -405,6 +453,7 @@ EFFECTS = (
     EnergyRhoSquared,
     TensileCorrection,
     XSPH,
+    WallForce,
 )
 REGISTRY = {(cls.family, cls.kind): cls for cls in EFFECTS}
 

@@ -130,8 +130,13 @@ class Integrator:
                 sim.equations.set_pressure(i, sim.eos.pressure(sim.rho[i]))
             for e in ti.static(sim.fx.post_correct):
                 e.post_correct(i, dt)
-            for _pass in ti.static(range(2)):
-                sim.walls.keep_out_of_solids(i)
+            sim.walls.keep_out_of_solids(i)
+        # The guard's second pass (a push out of one solid can end inside another) as a loop
+        # of its own: in the same loop body the two copies made this kernel take twice as
+        # long to compile (about 10 s for a scene with a gate), for the same results.
+        ti.loop_config(serialize=sim.serial_light)
+        for i in range(sim.nf):
+            sim.walls.keep_out_of_solids(i)
         if ti.static(sim.n_bodies > 0):  # a scene without bodies compiles no body loop
             self._place_bodies()
 

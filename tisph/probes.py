@@ -14,8 +14,12 @@ class Probes:
         self.x = ti.Vector.field(sim.dim, ti.f32)
         self.v = ti.Vector.field(sim.dim, ti.f32)
         fields_builder.dense(ti.i, max(1, len(self.track_idx))).place(self.x, self.v)
-        self.top = ti.field(ti.f32)
-        fields_builder.dense(ti.i, max(1, len(self.gauges))).place(self.top)
+        self.level = ti.field(ti.f32)
+        fields_builder.dense(ti.i, max(1, len(self.gauges))).place(self.level)
+        # Sample points of a gauge's vertical line: dx/2 apart over the domain's height.
+        self.dz = 0.5 * sim.dx
+        self.z0 = sim.domain_lo[-1] + 0.25 * sim.dx
+        self.n_z = max(2, int((sim.domain_hi[-1] - self.z0) / self.dz) + 1)
 
     @ti.kernel
     def _gather(self):
@@ -32,28 +36,54 @@ class Probes:
         n = len(self.track_idx)
         return self.x.to_numpy()[:n], self.v.to_numpy()[:n]
 
-    @ti.kernel
-    def _gauge_tops(self):
-        """Height of the highest fluid particle within h of each gauge's vertical line."""
+    @ti.func
+    def _shepard_task(self, i, j, xij, r, ret: ti.template()):
         sim = self.sim
-        for i in range(sim.nf):
-            xi = sim.x[i]
+        ret[0] += sim.m / sim.rho[j] * sim.kernel.W(r)
+
+    @ti.kernel
+    def _gauge_levels(self):
+        """The free surface on each gauge's vertical line, where the fluid's kernel sum
+        sum_j (m_j / rho_j) W(|z - x_j|) (1 in the water, 0 in air) falls through 1/2 above
+        the water's bottom, interpolated between sample points dx/2 apart: the surface
+        elevation of DualSPHysics' MeasureTool (mass threshold 0.5), which, unlike the
+        highest particle, does not read spray or a detached jet above the gauge as water
+        depth. 0 where no water is on the line; a line full of water reads the domain top."""
+        sim = self.sim
+        for _ in range(1):
             for k in ti.static(range(len(self.gauges))):
-                dist2 = 0.0
+                p = ti.Vector.zero(ti.f32, sim.dim)
                 for d in ti.static(range(sim.dim - 1)):
-                    dist2 += (xi[d] - self.gauges[k][d]) ** 2
-                if dist2 < sim.h * sim.h:
-                    ti.atomic_max(self.top[k], xi[sim.dim - 1])
+                    p[d] = self.gauges[k][d]
+                level = 0.0
+                wet = False
+                done = False
+                s_prev = 0.0
+                for q in range(self.n_z):
+                    if not done:
+                        z = self.z0 + q * self.dz
+                        p[sim.dim - 1] = z
+                        acc = ti.Vector([0.0])
+                        sim.grid.for_each_fluid_near(-1, p, sim.x, sim.radius, self._shepard_task, acc)
+                        s = acc[0]
+                        if not wet:
+                            wet = s >= 0.5
+                        elif s < 0.5:
+                            level = z - self.dz + self.dz * (s_prev - 0.5) / (s_prev - s)
+                            done = True
+                        s_prev = s
+                if wet and not done:
+                    level = self.z0 + (self.n_z - 1) * self.dz
+                self.level[k] = level
 
     def levels(self) -> dict:
-        """level_k = top of the fluid at gauge k + dx/2 (0 when no fluid is there)."""
+        """level_k = the free-surface elevation at gauge k (0 when no water is there)."""
         if not self.gauges:
             return {}
-        self.top.fill(-1e30)
-        self._gauge_tops()
-        tops = self.top.to_numpy()
-        return {f"level_{k}": float(y) + 0.5 * self.sim.dx if y > -1e29 else 0.0 for k, y in enumerate(tops)}
-
+        self.sim.grid.build(self.sim.x)  # the grid of the last step may predate a re-sort
+        self._gauge_levels()
+        lv = self.level.to_numpy()
+        return {f"level_{k}": float(lv[k]) for k in range(len(self.gauges))}
 
 @ti.data_oriented
 class PressureProbes:

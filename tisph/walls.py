@@ -15,6 +15,19 @@ def inside_box(x, lo, hi):
     return ok
 
 
+@ti.func
+def _outside_face(x, lo, hi, f, offset):
+    """x moved along axis f // 2 to `offset` outside face f of the box [lo, hi] (the low
+    face for even f, the high face for odd f)."""
+    p = x
+    for d in ti.static(range(x.n)):
+        if f == 2 * d:
+            p[d] = lo[d] - offset
+        elif f == 2 * d + 1:
+            p[d] = hi[d] + offset
+    return p
+
+
 @ti.data_oriented
 class Walls:
     def __init__(self, sim, fields_builder):
@@ -97,18 +110,23 @@ class Walls:
             # A gap thinner than dx/2 between the body and a fixed solid is closed to the
             # fluid: a particle in it (a gate closing onto the floor) leaves by a free face
             # before the closing gap crushes it (which shot it out at 3x the guard's speed).
+            # The faces are a loop at run time (not unrolled): one copy of the fixed-solid
+            # test instead of 2 dim copies keeps the step's compile time down.
             gap = 0.5 * sim.dx
-            for d in ti.static(range(sim.dim)):
-                if xi[d] > lo[d] - gap and xi[d] <= lo[d]:
-                    probe = xi
-                    probe[d] = lo[d] - gap
-                    if self._inside_fixed(probe):
-                        lo[d] -= gap
-                if xi[d] < hi[d] + gap and xi[d] >= hi[d]:
-                    probe = xi
-                    probe[d] = hi[d] + gap
-                    if self._inside_fixed(probe):
-                        hi[d] += gap
+            for f in range(2 * sim.dim):
+                near = False
+                for d in ti.static(range(sim.dim)):
+                    if f == 2 * d:
+                        near = xi[d] > lo[d] - gap and xi[d] <= lo[d]
+                    elif f == 2 * d + 1:
+                        near = xi[d] < hi[d] + gap and xi[d] >= hi[d]
+                if near:
+                    if self._inside_fixed(_outside_face(xi, lo, hi, f, gap)):
+                        for d in ti.static(range(sim.dim)):
+                            if f == 2 * d:
+                                lo[d] -= gap
+                            elif f == 2 * d + 1:
+                                hi[d] += gap
         if inside_box(xi, lo, hi):
             eps = 1e-4 * sim.dx
             best = 1e30
@@ -117,20 +135,23 @@ class Walls:
             sign = 1.0
             axis_free = -1
             sign_free = 1.0
-            for d in ti.static(range(sim.dim)):
-                for s in ti.static((-1.0, 1.0)):
-                    dist = xi[d] - lo[d] if s < 0 else hi[d] - xi[d]
-                    if dist < best:
-                        best = dist
-                        axis = d
-                        sign = s
-                    if ti.static(avoid_fixed):
-                        target = xi
-                        target[d] = (lo[d] - eps) if s < 0 else (hi[d] + eps)
-                        if dist < best_free and not self._inside_fixed(target):
+            for f in range(2 * sim.dim):  # face f: axis f // 2, the low side for even f
+                dist = 0.0
+                for d in ti.static(range(sim.dim)):
+                    if f == 2 * d:
+                        dist = xi[d] - lo[d]
+                    elif f == 2 * d + 1:
+                        dist = hi[d] - xi[d]
+                if dist < best:
+                    best = dist
+                    axis = f // 2
+                    sign = 1.0 if f % 2 == 1 else -1.0
+                if ti.static(avoid_fixed):
+                    if dist < best_free:
+                        if not self._inside_fixed(_outside_face(xi, lo, hi, f, eps)):
                             best_free = dist
-                            axis_free = d
-                            sign_free = s
+                            axis_free = f // 2
+                            sign_free = 1.0 if f % 2 == 1 else -1.0
             if axis_free >= 0:
                 axis = axis_free
                 sign = sign_free
