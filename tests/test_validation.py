@@ -277,9 +277,9 @@ def test_hydrostatic_coarse_short_hold_does_not_regress():
 def test_hydrostatic_target_full_hold():
     """The issue's target at 2 cm over 60 sqrt(H/g) (HydrostaticMeter.HOLD) with the scene's
     defaults: pressure RMS below 1 % of rho0 g H deeper than 3 dx, max speed below
-    0.01 sqrt(g H), surface drift below dx/2. Measured (one Taichi thread, 130 800 steps):
-    0.56 %, 8.25e-3 sqrt(g H) (the start-up at the two top corners, t = 0.06 s; 1.1e-3 after
-    1 s), -6e-4 dx."""
+    0.01 sqrt(g H), surface drift below dx/2. Measured with the wall force and the
+    free-surface gauges (two threads, 130 656 steps): 0.52 %, 7.4e-3 sqrt(g H) (the start-up at
+    the two top corners), 1.3e-3 dx (before them: 0.56 %, 8.25e-3, -6e-4 dx)."""
     row = study.run_variant(load_scene("hydrostatic"))
     assert row["pressure_rms_rel"] < 0.01
     assert row["max_speed_rel"] < 0.01
