@@ -423,7 +423,7 @@ class WallForce(Effect):
         super().__init__(sim, reach=reach, strength=strength)
         self.d0 = self.reach * sim.dx
         self.D = self.strength * (sim.c0 / 10.0) ** 2
-        self.boxes = tuple(sim.solids.fixed_boxes)
+        self.boxes = sim.solids.fixed_boxes  # ((lo, hi), ...) of every [[wall]] entry
 
     @device.func
     def body_acc(self, i):

@@ -85,6 +85,7 @@ class Probes:
         lv = self.level.to_numpy()
         return {f"level_{k}": float(lv[k]) for k in range(len(self.gauges))}
 
+
 @ti.data_oriented
 class PressureProbes:
     """Wall pressure sensors (`output.pressure_probes`), sampled at the end of every step.

@@ -299,6 +299,12 @@ class HydrostaticMeter:
         pass
 
 
+def first_above(t, p, level) -> float:
+    """The first time of the record (t, p) at which p exceeds level (nan if never)."""
+    above = np.nonzero(np.asarray(p) > level)[0]
+    return float(np.asarray(t)[above[0]]) if len(above) else math.nan
+
+
 class LobovskyMeter:
     """The dry-bed dam break of Lobovsky et al. (2014) (`dam_break_lobovsky`), in
     t* = t sqrt(g/H) and p / (rho0 g H), H the column height:
@@ -334,11 +340,6 @@ class LobovskyMeter:
         st = sim.state()
         self.rows.append((sim.t, float(st["x"][st["kind"] == Kind.FLUID, 0].max())))
 
-    @staticmethod
-    def onset(t, p, level) -> float:
-        above = np.nonzero(np.asarray(p) > level)[0]
-        return float(np.asarray(t)[above[0]]) if len(above) else math.nan
-
     def result(self) -> dict:
         ts = math.sqrt(self.H / self.g)
         r = np.array(self.rows, dtype=float)
@@ -361,8 +362,8 @@ class LobovskyMeter:
             rgh = self.sim.scene.physics.rho0 * self.g * self.H
             t_star, p_rel = t / ts, p / rgh
             band = reference_table("lobovsky2014_h300_sensor2_band_impact.csv")
-            ref = {c: self.onset(band["t_star"], band[c], self.ONSET) for c in ("p975", "median", "p025")}
-            onset = self.onset(t_star, p_rel[:, 1], self.ONSET)
+            ref = {c: first_above(band["t_star"], band[c], self.ONSET) for c in ("p975", "median", "p025")}
+            onset = first_above(t_star, p_rel[:, 1], self.ONSET)
             first = t_star <= self.PEAK_UNTIL
             stats = reference_table("lobovsky2014_peak_pressure_stats.csv")
             out |= {"impact_tstar": onset, "impact_tstar_ref": ref["median"],
@@ -543,10 +544,9 @@ class BoxImpactMeter:
         out["gauge_rms_max"] = max((v for k, v in out.items() if k.startswith("gauge_rms_H")), default=math.nan)
         t, p1 = np.asarray(t, float), np.asarray(p1, float)
         if len(t):
-            above = np.nonzero(p1 > cls.ONSET_PA)[0]
-            onset = float(t[above[0]]) if len(above) else math.nan
+            onset = first_above(t, p1, cls.ONSET_PA)
             w = ex["impact"]
-            exp_onset = float(w["t_s"][np.nonzero(w["P1_Pa"] > cls.ONSET_PA)[0][0]])
+            exp_onset = first_above(w["t_s"], w["P1_Pa"], cls.ONSET_PA)
             win = max(1, int(round(0.005 / max(np.median(np.diff(t)), 1e-9)))) if len(t) > 1 else 1
             ma = np.convolve(p1, np.ones(win) / win, mode="same")
             qs = (t >= 0.6) & (t <= 1.0)

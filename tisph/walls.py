@@ -131,11 +131,9 @@ class Walls:
             eps = 1e-4 * sim.dx
             best = 1e30
             best_free = 1e30
-            axis = 0
-            sign = 1.0
-            axis_free = -1
-            sign_free = 1.0
-            for f in range(2 * sim.dim):  # face f: axis f // 2, the low side for even f
+            face = 1  # face f: axis f // 2, the low side for even f
+            face_free = -1
+            for f in range(2 * sim.dim):
                 dist = 0.0
                 for d in ti.static(range(sim.dim)):
                     if f == 2 * d:
@@ -144,17 +142,16 @@ class Walls:
                         dist = hi[d] - xi[d]
                 if dist < best:
                     best = dist
-                    axis = f // 2
-                    sign = 1.0 if f % 2 == 1 else -1.0
+                    face = f
                 if ti.static(avoid_fixed):
                     if dist < best_free:
                         if not self._inside_fixed(_outside_face(xi, lo, hi, f, eps)):
                             best_free = dist
-                            axis_free = f // 2
-                            sign_free = 1.0 if f % 2 == 1 else -1.0
-            if axis_free >= 0:
-                axis = axis_free
-                sign = sign_free
+                            face_free = f
+            if face_free >= 0:
+                face = face_free
+            axis = face // 2
+            sign = 1.0 if face % 2 == 1 else -1.0
             n = ti.Vector.zero(ti.f32, sim.dim)
             for d in ti.static(range(sim.dim)):
                 if d == axis:
