@@ -102,9 +102,7 @@ MUTATIONS = (
              (DETERMINISTIC,)),
     Mutation("guard_off", "the non-penetration guard does nothing",
              (("tisph/integrator.py", "                e.post_correct(i, dt)\n            sim.walls.keep_out_of_solids(i)",
-               "                e.post_correct(i, dt)\n            pass"),
-              ("tisph/integrator.py", "        for i in range(sim.nf):\n            sim.walls.keep_out_of_solids(i)",
-               "        for i in range(sim.nf):\n            pass")),
+               "                e.post_correct(i, dt)\n            pass"),),
              ("tests/test_hard_cases.py::test_guard_puts_centres_back",)),
 )
 

@@ -82,8 +82,8 @@ def test_absent_effect_builds_allocates_and_launches_nothing(family):
 
 
 def test_scene_without_bodies_compiles_no_body_loop(monkeypatch):
-    """With parallel loops (no serialisation), each body loop is one task of predict and
-    correct; a scene without bodies has none."""
+    """With parallel loops (no serialisation), each body loop is one task of the step
+    kernel (bodies placed at the half step and at the end); a scene without bodies has none."""
     monkeypatch.setattr(simulation_mod, "SERIAL_BELOW", 0)
     gate = tomllib.loads((SCENES / "gate_coarse.toml").read_text())
     counts = {}
@@ -93,10 +93,9 @@ def test_scene_without_bodies_compiles_no_body_loop(monkeypatch):
         clear_kernel_records()
         sim.advance_to(0.001)
         names = {n for n, _ in kernel_records()}
-        counts[label] = {k: sum(n.startswith(k + "_c") for n in names) for k in ("predict", "correct")}
+        counts[label] = sum(n.startswith("fused_step_c") for n in names)
         sim.close()
-    assert counts["none"]["predict"] == counts["gate"]["predict"] - 1
-    assert counts["none"]["correct"] == counts["gate"]["correct"] - 1
+    assert counts["none"] == counts["gate"] - 2 > 0
 
 
 def test_effect_kind_errors():

@@ -70,6 +70,33 @@ def test_resume_is_bitwise(mix_run):
     assert _differing(got, ref) == []
 
 
+def test_step_kernel_equals_its_passes_launched_one_by_one(mix_run):
+    """A run launches a step as one kernel; tisph bench launches its passes as kernels of
+    their own (`step(fused=False)`) to split the time by pass. The same loops: 0.05 s of the
+    restart scene (Shepard, XSPH, energy, a gate) the second way equals the CLI run's
+    snapshot bitwise. And the state at t = 0 that the step kernel's starting mode leaves is
+    what the passes launched one by one give: same forces, nothing moved."""
+    out, _ = mix_run
+    mid = dict(np.load(out / "snapshots" / "000001.npz"))
+    b = make_sim(MIX)
+    a0, drho0, x_start = b.a.to_numpy(), b.drho.to_numpy(), b.x.to_numpy()
+    assert np.array_equal(x_start[: b.nf], b.x0.to_numpy()[: b.nf]) and np.abs(a0).max() > 1.0
+    work = b.bodies.work_io.read()  # the force pass adds the bodies' power: put it back after
+    b.equations.refresh_p_rho2()
+    b.grid.build(b.x)
+    b.walls.compute_wall_pressure()
+    b.equations.compute_forces()
+    assert np.array_equal(b.a.to_numpy(), a0) and np.array_equal(b.drho.to_numpy(), drho0)
+    assert b.bodies.work_io.read()["power"] == 2 * work["power"] != 0.0
+    b.bodies.work_io.write(work)
+    step = b.integrator.step
+    b.integrator.step = lambda: step(fused=False)
+    b.advance_to(0.05)
+    got = b.snapshot_arrays()
+    b.close()
+    assert _differing(got, mid) == []
+
+
 def test_cli_resume_is_bitwise(mix_run, tmp_path):
     """`tisph run --resume` from the 0.05 s snapshot to 0.1 s writes the same final
     snapshot as the uninterrupted run, bitwise in every key."""

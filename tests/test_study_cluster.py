@@ -79,7 +79,7 @@ def test_local_cluster_gives_the_serial_metrics(tmp_path):
     order depends on the thread count (measured: relative differences below 1e-6)."""
     sweep = f"{ALPHA}=0.02,0.1"
     serial = study.study("dam_break", [sweep], BASE, tmp_path / "serial", until=UNTIL, log=lambda m: None)
-    assert serial["complete"] and [r["status"] for r in serial["rows"]] == ["finished", "finished"]
+    assert serial["complete"] and [r["status"] for r in serial["rows"]] == ["finished", "finished"], serial["rows"]
     code = cli.main(["study", "dam_break", "--set", "dx=0.04", "--sweep", sweep, "--until", str(UNTIL),
                      "--out", str(tmp_path / "par"), "--workers", "2", "--quiet"])
     assert code == 0

@@ -63,7 +63,7 @@ def variants(scene: Scene) -> tuple[list[tuple[str, str, Scene]], Scene]:
     return out, from_dict(raw, scene.path, scene.name)
 
 
-def _time_steps(sim, steps: int) -> float:
+def _time_steps(sim, steps: int, fused: bool = True) -> float:
     import taichi as ti
 
     ti.sync()
@@ -71,7 +71,7 @@ def _time_steps(sim, steps: int) -> float:
     sim.clock.t_stop[None] = 1e30  # far away: no step is clipped
     for _ in range(steps):
         sim.integrator.batch_k[None] = 0
-        sim._step()
+        sim.integrator.step(fused)
     ti.sync()
     return (time.perf_counter() - t0) / steps
 
@@ -207,12 +207,16 @@ def bench_case(label: str, scene_spec, steps: int = 200, profile: bool = True) -
     compile_s = time.perf_counter() - t0
     _time_steps(sim, min(20, steps))  # warm caches
     t_sim0 = float(sim.clock.t[None])
-    if profile:
-        clear_kernel_records()
     wall = _time_steps(sim, steps) * steps
-    sim.diagnostics()  # the output-time check, once per output interval in a run
+    mean_dt = (float(sim.clock.t[None]) - t_sim0) / steps
     phases = {}
     if profile:
+        # The split by pass: as many steps again, each pass launched as a kernel of its
+        # own (a run launches them as one kernel, whose tasks the profiler does not name).
+        _time_steps(sim, 1, fused=False)  # compiles the separate kernels
+        clear_kernel_records()
+        _time_steps(sim, steps, fused=False)
+        sim.diagnostics()  # the output-time check, once per output interval in a run
         for name, ms in kernel_records():
             base = re.sub(r"_c\d+_\d+_kernel_\d+_\w+$", "", name)
             if base in PHASES:
@@ -220,7 +224,7 @@ def bench_case(label: str, scene_spec, steps: int = 200, profile: bool = True) -
     total = sum(phases.values()) or 1.0
     row = {"case": label, "dim": scene.dim, "dx": scene.dx, "fluid_particles": sim.nf,
            "boundary_particles": sim.N - sim.nf, "steps": steps,
-           "mean_dt": (float(sim.clock.t[None]) - t_sim0) / steps, "compile_seconds": compile_s,
+           "mean_dt": mean_dt, "compile_seconds": compile_s,
            "wall_seconds": wall, "ms_per_step": 1e3 * wall / steps,
            "particle_steps_per_second": sim.nf * steps / wall, "peak_rss_mb": _peak_rss_mb()}
     for phase in ("neighbour search", "density", "wall pressure", "forces", "integration", "output checks"):

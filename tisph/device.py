@@ -89,3 +89,43 @@ def function(fn):
                               for k, a in fn.__annotations__.items()}
         _functions[fn] = taichi.func(fn)
     return _functions[fn]
+
+
+class ScalarBlock:
+    """Read and write the float32 members of 0-d Taichi struct fields (the device clock, a
+    body's work, the diagnostics' totals) with one kernel launch each way. Taichi's own
+    `to_numpy`/`from_numpy`/`fill` on a struct compile and launch one kernel per member: for
+    the gate scene 33 small kernels, 3.6 s of its 21 s compile (measured, cold cache)."""
+
+    def __init__(self, struct_field):
+        import numpy as np
+        import taichi
+
+        self.keys = tuple(struct_field.keys)
+        members = tuple(struct_field.get_member_field(k) for k in self.keys)
+        n = len(members)
+        arr = taichi.types.ndarray(dtype=taichi.f32, ndim=1)
+
+        def _get(out):
+            for _ in range(1):
+                for k in taichi.static(range(n)):
+                    out[k] = members[k][None]
+
+        def _set(values):
+            for _ in range(1):
+                for k in taichi.static(range(n)):
+                    members[k][None] = values[k]
+
+        # (annotations set here: this module's are strings, `from __future__ import annotations`)
+        _get.__annotations__, _set.__annotations__ = {"out": arr}, {"values": arr}
+        self._get, self._set, self._np = taichi.kernel(_get), taichi.kernel(_set), np
+
+    def read(self) -> dict:
+        """{member: numpy float32 scalar}."""
+        out = self._np.zeros(len(self.keys), self._np.float32)
+        self._get(out)
+        return dict(zip(self.keys, out))
+
+    def write(self, values: dict) -> None:
+        """Set every member from `values` ({member: number})."""
+        self._set(self._np.array([values[k] for k in self.keys], self._np.float32))

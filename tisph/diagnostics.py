@@ -3,6 +3,8 @@ from one device-side reduction over the fluid (no per-step host copy)."""
 
 import taichi as ti
 
+from .device import ScalarBlock
+
 TOTALS = ("kinetic", "potential", "max_speed", "max_error", "error_sum", "max_compression",
           "nonfinite", "lost", "inside", "n_left", "n_right")
 
@@ -14,6 +16,8 @@ class Diagnostics:
         self.totals = ti.Struct.field({k: ti.f32 for k in TOTALS})
         self.sum = ti.field(ti.f32)
         fields_builder.place(self.totals, self.sum)
+        self.totals_io = ScalarBlock(self.totals)
+        self._zeros = {k: 0.0 for k in TOTALS}
 
     @ti.kernel
     def _fluid_mass_sum(self, f: ti.template()):
@@ -69,9 +73,9 @@ class Diagnostics:
     def compute(self) -> dict:
         """Energies (J per unit depth in 2D), extremes and counts at the current time."""
         sim = self.sim
-        self.totals.fill(0.0)
+        self.totals_io.write(self._zeros)
         self._reduce()
-        d = {k: float(v) for k, v in self.totals.to_numpy().items()}
+        d = {k: float(v) for k, v in self.totals_io.read().items()}
         out = {
             "t": sim.t,
             "dt": float(sim.integrator.clock.dt_next[None]),

@@ -45,9 +45,13 @@ class Equations:
 
     @ti.kernel
     def refresh_p_rho2(self):
+        for i in range(self.sim.N):
+            self.refresh_p_rho2_of(i)
+
+    @ti.func
+    def refresh_p_rho2_of(self, i):
         sim = self.sim
-        for i in range(sim.N):
-            sim.p_rho2[i] = sim.p[i] / (sim.rho[i] * sim.rho[i])
+        sim.p_rho2[i] = sim.p[i] / (sim.rho[i] * sim.rho[i])
 
     @ti.func
     def _density_task(self, i, j, xij, r, ret: ti.template()):
@@ -58,6 +62,10 @@ class Equations:
 
     @ti.kernel
     def compute_density(self):
+        self.density()
+
+    @ti.func
+    def density(self):
         """Density by summation, eq. (11), or normalised (Shepard) summation, eq. (12)
         (the latter as the periodic filter of the continuity density).
 
@@ -105,6 +113,10 @@ class Equations:
 
     @ti.kernel
     def compute_forces(self):
+        self.forces()
+
+    @ti.func
+    def forces(self):
         """Acceleration (momentum eq. 13/14 + enabled effects) and continuity rate (10);
         the largest speed and acceleration (for the next dt) and the bodies' power."""
         sim = self.sim

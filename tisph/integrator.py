@@ -21,6 +21,7 @@ import numpy as np
 import taichi as ti
 
 from . import device
+from .device import ScalarBlock
 from .derived import stable_dt
 
 BATCH = 64  # steps launched between two reads of the recorded time steps
@@ -44,7 +45,11 @@ class Integrator:
         self.maxes = ti.Struct.field({"speed": ti.f32, "accel": ti.f32})
         self.dt_hist = ti.field(ti.f32)
         self.batch_k = ti.field(ti.i32)
-        fields_builder.place(self.clock, self.maxes, self.batch_k)
+        # 1 while `start` launches the step kernel: the passes that bring the state at t = 0
+        # in line run, the clock and the particles' update are passed over.
+        self.starting = ti.field(ti.i32)
+        fields_builder.place(self.clock, self.maxes, self.batch_k, self.starting)
+        self.clock_io = ScalarBlock(self.clock)
         fields_builder.dense(ti.i, BATCH).place(self.dt_hist)
         self._stable_dt = device.function(stable_dt)
 
@@ -77,9 +82,19 @@ class Integrator:
 
     @ti.kernel
     def predict(self):
-        """Choose dt (clipped to land on t_stop); fluid to the half step; bodies to t + dt/2."""
+        self._predict()
+
+    @ti.func
+    def _predict(self):
+        """Choose dt (clipped to land on t_stop); fluid to the half step; bodies to t + dt/2.
+        Starting: bodies where their laws put them now, p/rho^2 of every particle."""
         sim = self.sim
         for _ in range(1):
+            if self.starting[None] == 1:
+                sim.bodies.evaluate(self.clock[None].tau)
+                for i in range(sim.N):  # serial, once per run
+                    sim.equations.refresh_p_rho2_of(i)
+                continue
             t = self.clock[None].t
             dt = self.clock[None].dt_next
             remaining = self.clock[None].t_stop - t
@@ -96,6 +111,8 @@ class Integrator:
             sim.bodies.evaluate(self.clock[None].tau + 0.5 * dt * sim.body_speed[None])
         ti.loop_config(serialize=sim.serial_light)
         for i in range(sim.nf):
+            if self.starting[None] == 1:
+                continue
             dt = self.clock[None].dt
             sim.x[i] += 0.5 * dt * self._drift_velocity(i)
             sim.v_prev[i] = sim.v[i]
@@ -109,19 +126,27 @@ class Integrator:
 
     @ti.kernel
     def correct(self):
-        """Kick and second half drift of fluid; t += dt; next dt; bodies to t + dt."""
+        self._correct()
+
+    @ti.func
+    def _correct(self):
+        """Kick and second half drift of fluid; t += dt; next dt; bodies to t + dt.
+        Starting: the next dt only."""
         sim = self.sim
         for _ in range(1):
-            self.clock[None].t += self.clock[None].dt
-            self.clock[None].tau += self.clock[None].dt * sim.body_speed[None]
-            sim.bodies.work[None].work += self.clock[None].dt * sim.bodies.work[None].power
-            sim.bodies.work[None].power = 0.0
+            if self.starting[None] == 0:
+                self.clock[None].t += self.clock[None].dt
+                self.clock[None].tau += self.clock[None].dt * sim.body_speed[None]
+                sim.bodies.work[None].work += self.clock[None].dt * sim.bodies.work[None].power
+                sim.bodies.work[None].power = 0.0
             self.clock[None].dt_next = self.next_dt()
             self.maxes[None].speed = 0.0
             self.maxes[None].accel = 0.0
             sim.bodies.evaluate(self.clock[None].tau)
         ti.loop_config(serialize=sim.serial_light)
         for i in range(sim.nf):
+            if self.starting[None] == 1:
+                continue
             dt = self.clock[None].dt
             sim.v[i] = sim.v_prev[i] + dt * sim.a[i]
             sim.x[i] += 0.5 * dt * self._drift_velocity(i)
@@ -131,41 +156,46 @@ class Integrator:
             for e in ti.static(sim.fx.post_correct):
                 e.post_correct(i, dt)
             sim.walls.keep_out_of_solids(i)
-        # The guard's second pass (a push out of one solid can end inside another) as a loop
-        # of its own: in the same loop body the two copies made this kernel take twice as
-        # long to compile (about 10 s for a scene with a gate), for the same results.
-        ti.loop_config(serialize=sim.serial_light)
-        for i in range(sim.nf):
-            sim.walls.keep_out_of_solids(i)
         if ti.static(sim.n_bodies > 0):  # a scene without bodies compiles no body loop
             self._place_bodies()
 
-    @ti.kernel
-    def place_bodies_now(self):
-        """Bodies where their laws put them at the clock's law time."""
-        sim = self.sim
-        for _ in range(1):
-            sim.bodies.evaluate(self.clock[None].tau)
-        if ti.static(sim.n_bodies > 0):
-            self._place_bodies()
+    def start(self):
+        """Bring the state at t = 0 in line (Simulation construction): bodies placed, p/rho^2,
+        grid, density, wall pressure, the first forces and dt, by the step kernel itself
+        with the clock and the particles' update passed over (so it compiles once)."""
+        self.starting[None] = 1
+        self.fused_step()
+        self.starting[None] = 0
 
     @ti.kernel
-    def reset_maxes(self):
-        for _ in range(1):
-            self.clock[None].dt_next = self.next_dt()
-            self.maxes[None].speed = 0.0
-            self.maxes[None].accel = 0.0
-
-    def step(self):
-        """One step (launches only; nothing is read back)."""
+    def fused_step(self):
+        """Steps 1-4 of the module docstring in one launch: the passes are the kernel's
+        top-level loops, run one after the other as separate kernels would be. One launch
+        instead of five saves the host's launch cost (about 75 us each on the 2-core CPU
+        machine, a sixth of a step of the gate scene)."""
         sim = self.sim
-        self.predict()
-        sim.grid.build(sim.x)
-        if sim.density_form == "summation":
-            sim.equations.compute_density()
-        sim.walls.compute_wall_pressure()
-        sim.equations.compute_forces()
-        self.correct()
+        self._predict()
+        sim.grid.fill(sim.x)
+        if ti.static(sim.density_form == "summation"):
+            sim.equations.density()
+        sim.walls.wall_pressure()
+        sim.equations.forces()
+        self._correct()
+
+    def step(self, fused: bool = True):
+        """One step (launches only; nothing is read back). `fused=False` launches the passes
+        as kernels of their own (the same loops; tisph bench's split of a step by kernel)."""
+        sim = self.sim
+        if fused:
+            self.fused_step()
+        else:
+            self.predict()
+            sim.grid.build(sim.x)
+            if sim.density_form == "summation":
+                sim.equations.compute_density()
+            sim.walls.compute_wall_pressure()
+            sim.equations.compute_forces()
+            self.correct()
         self.launched += 1
         if sim.density_form == "shepard" and self.launched % self.shepard_every == 0:
             # Filter rho^{n+1}; the grid of the half step serves (particles moved by
@@ -178,7 +208,7 @@ class Integrator:
 
     def read_clock(self) -> dict:
         """The device clock on the host (float32 values)."""
-        return {k: v for k, v in self.clock.to_numpy().items()}
+        return self.clock_io.read()
 
     def advance_to(self, t_stop: float, interrupt=None) -> int:
         """Step until the device clock reaches t_stop exactly (the last steps clipped);

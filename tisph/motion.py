@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from . import device
-from .device import ti
+from .device import ScalarBlock, ti
 
 
 class TableLaw:
@@ -143,6 +143,7 @@ class BodyMotion:
         # per metre of depth in 2D).
         self.work = ti.Struct.field({"power": ti.f32, "work": ti.f32})
         fields_builder.place(self.work)
+        self.work_io = ScalarBlock(self.work)
 
     def displacement(self, b: int, tau: float) -> float:
         """Displacement of body b at law time tau (host)."""

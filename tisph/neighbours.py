@@ -73,8 +73,14 @@ class NeighbourGrid:
 
     @ti.kernel
     def build(self, x: ti.template()):
+        """Counting sort of all particles by cell (`fill`)."""
+        self.fill(x)
+
+    @ti.func
+    def fill(self, x: ti.template()):
         """Counting sort of all particles by cell (count, blocked exclusive scan, scatter),
-        fluid first within each cell."""
+        fluid first within each cell; a kernel's top-level loops (a step launches it inside
+        its one kernel, tisph.integrator)."""
         ti.loop_config(serialize=self.serial_light)
         for c in range(self.n_cells):
             self.cell_count[c] = 0
@@ -258,18 +264,27 @@ class NeighbourGrid:
 
     # ------------------------------------------------------------------ cell order of the fluid
     @ti.kernel
-    def _permute(self, f: ti.template(), tmp: ti.template()):
-        """f[dest(i)] = f[i] for the fluid, dest(i) = i's place in cell order (the last build)."""
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nf):
-            tmp[self.fluid_start[self.cell_of[i]] + self.rank[i]] = f[i]
-        ti.loop_config(serialize=self.serial_light)
-        for i in range(self.nf):
-            f[i] = tmp[i]
+    def _permute(self):
+        """f[dest(i)] = f[i] for the fluid, dest(i) = i's place in cell order (the last
+        build), for every field of `reorder` (one kernel for all: one compile, one launch)."""
+        for q in ti.static(range(len(self._moving))):
+            f, tmp = ti.static(self._moving[q])
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nf):
+                tmp[self.fluid_start[self.cell_of[i]] + self.rank[i]] = f[i]
+            ti.loop_config(serialize=self.serial_light)
+            for i in range(self.nf):
+                f[i] = tmp[i]
 
     def reorder(self, fields, scratch):
-        """Permute the fluid part of every field in `fields` into the cell order of the last
-        build; scratch(f) gives a field of f's type and size to permute through. The grid
-        then describes the old order: build again before the next neighbour loop."""
-        for f in fields:
-            self._permute(f, scratch(f))
+        """Permute the fluid part of every field in `fields` (the same ones at every call)
+        into the cell order of the last build; scratch(f) gives a field of f's type and size
+        to permute through. The grid then describes the old order: build again before the
+        next neighbour loop."""
+        moving = tuple((f, scratch(f)) for f in fields)
+        if getattr(self, "_moving", None) is None:
+            self._moving = moving
+        elif any(a is not b for pair, old in zip(moving, self._moving) for a, b in zip(pair, old)) \
+                or len(moving) != len(self._moving):
+            raise ValueError("reorder: the fields differ from those of the first call (compiled for those)")
+        self._permute()

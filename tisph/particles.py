@@ -128,6 +128,7 @@ class Particles:
         self.fields: dict = {}
         self._specs: dict = {}  # name -> (dtype, components or None)
         self._scratch: dict = {}
+        self._io_kernels: dict = {}
         for name, comps, typ in CORE_FIELDS:
             self._new(name, getattr(ti, typ), dim if comps == "dim" else None)
 
@@ -155,6 +156,86 @@ class Particles:
             self._fb.dense(ti.i, self.n).place(f)
             self._scratch[spec] = f
         self._fb = None
+
+    # -- host copies: one kernel per set of fields (Taichi's to_numpy/from_numpy compile and
+    # launch one per field: for the gate scene 20 of them, 3 s of its compile, cold cache)
+    def read(self, names) -> dict:
+        """{name: numpy array} of the fields `names`, as `to_numpy` gives them."""
+        names = tuple(names)
+        get, _, layout, width = self._io(names)
+        b32 = np.zeros((self.n, max(width[0], 1)), np.float32)
+        bi = np.zeros((self.n, max(width[1], 1)), np.int32)
+        get(b32, bi)
+        out = {}
+        for name, is_int, col, comps in layout:
+            block = bi if is_int else b32
+            out[name] = np.ascontiguousarray(block[:, col] if comps is None else block[:, col:col + comps])
+        return out
+
+    def write(self, arrays: dict) -> None:
+        """Set the fields named in `arrays` from numpy arrays shaped as `to_numpy` gives them."""
+        names = tuple(arrays)
+        _, put, layout, width = self._io(names)
+        b32 = np.zeros((self.n, max(width[0], 1)), np.float32)
+        bi = np.zeros((self.n, max(width[1], 1)), np.int32)
+        for name, is_int, col, comps in layout:
+            block = bi if is_int else b32
+            a = np.asarray(arrays[name])
+            if a.shape != ((self.n,) if comps is None else (self.n, comps)):
+                raise ValueError(f"particle field {name!r}: shape {a.shape}, expected {self.n} rows"
+                                 + ("" if comps is None else f" of {comps}"))
+            if comps is None:
+                block[:, col] = a
+            else:
+                block[:, col:col + comps] = a
+        put(b32, bi)
+
+    def _io(self, names: tuple):
+        if names in self._io_kernels:
+            return self._io_kernels[names]
+        layout, width = [], [0, 0]
+        for name in names:
+            dtype, comps = self._specs[name]
+            if dtype not in (ti.f32, ti.i32):
+                raise TypeError(f"particle field {name!r}: {dtype} (read/write copy f32 and i32 fields)")
+            is_int = dtype == ti.i32
+            layout.append((name, is_int, width[is_int], comps))
+            width[is_int] += 1 if comps is None else comps
+        fields = tuple(self.fields[name] for name in names)
+        plan = tuple((is_int, col, -1 if comps is None else comps) for _, is_int, col, comps in layout)
+        n = self.n
+        arr32 = ti.types.ndarray(dtype=ti.f32, ndim=2)
+        arri = ti.types.ndarray(dtype=ti.i32, ndim=2)
+
+        def get(b32, bi):
+            for i in range(n):
+                for q in ti.static(range(len(fields))):
+                    is_int, col, comps = ti.static(plan[q])
+                    if ti.static(comps < 0):
+                        if ti.static(is_int):
+                            bi[i, col] = fields[q][i]
+                        else:
+                            b32[i, col] = fields[q][i]
+                    else:
+                        for c in ti.static(range(comps)):
+                            b32[i, col + c] = fields[q][i][c]
+
+        def put(b32, bi):
+            for i in range(n):
+                for q in ti.static(range(len(fields))):
+                    is_int, col, comps = ti.static(plan[q])
+                    if ti.static(comps < 0):
+                        if ti.static(is_int):
+                            fields[q][i] = bi[i, col]
+                        else:
+                            fields[q][i] = b32[i, col]
+                    else:
+                        for c in ti.static(range(comps)):
+                            fields[q][i][c] = b32[i, col + c]
+
+        get.__annotations__ = put.__annotations__ = {"b32": arr32, "bi": arri}
+        self._io_kernels[names] = (ti.kernel(get), ti.kernel(put), layout, width)
+        return self._io_kernels[names]
 
     def scratch(self, f):
         """The scratch field of f's kind."""

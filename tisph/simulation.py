@@ -123,14 +123,11 @@ class Simulation:
         for f, value in self._pending_live:
             f[None] = value
 
-        self.x.from_numpy(init["x"].astype(np.float32))
-        self.x0.from_numpy(init["x"].astype(np.float32))
-        self.v.from_numpy(init["v"].astype(np.float32))
-        self.rho.from_numpy(init["rho"].astype(np.float32))
-        self.p.from_numpy(init["p"].astype(np.float32))
-        self.kind.from_numpy(init["kind"].astype(np.int32))
-        self.body_id.from_numpy(init["body"].astype(np.int32))
-        self.pid.from_numpy((init["id"] - 1).astype(np.int32))
+        x_init = init["x"].astype(np.float32)
+        self.particles.write({"x": x_init, "x0": x_init, "v": init["v"].astype(np.float32),
+                              "rho": init["rho"].astype(np.float32), "p": init["p"].astype(np.float32),
+                              "kind": init["kind"].astype(np.int32), "body_id": init["body"].astype(np.int32),
+                              "pid": (init["id"] - 1).astype(np.int32)})
         self._update_index()
         if self.pressure_probes is not None:
             self.pressure_probes.upload()
@@ -183,14 +180,7 @@ class Simulation:
     # ------------------------------------------------------------------ stepping
     def _start(self):
         """Bring the state at t = 0 in line: bodies placed, wall pressure, first forces."""
-        self.integrator.place_bodies_now()
-        self.equations.refresh_p_rho2()
-        self.grid.build(self.x)
-        if self.density_form == "summation":
-            self.equations.compute_density()
-        self.walls.compute_wall_pressure()
-        self.equations.compute_forces()
-        self.integrator.reset_maxes()
+        self.integrator.start()
 
     def _step(self):
         self.integrator.step()
@@ -228,17 +218,19 @@ class Simulation:
         self.restore(keep)
         ti.sync()
 
-    def _step_state(self) -> dict:
-        out = {"a": self.a.to_numpy(), "drho": self.drho.to_numpy()}
-        out.update({f"clock.{k}": v for k, v in self.clock.to_numpy().items()})
-        out.update({f"bodies.{k}": v for k, v in self.bodies.work.to_numpy().items()})
+    def _clock_state(self) -> dict:
+        out = {f"clock.{k}": v for k, v in self.integrator.clock_io.read().items()}
+        out.update({f"bodies.{k}": v for k, v in self.bodies.work_io.read().items()})
         return out
 
+    def _restore_clock(self, st) -> None:
+        self.integrator.clock_io.write({k: st[f"clock.{k}"] for k in self.clock.keys})
+        self.bodies.work_io.write({k: st[f"bodies.{k}"] for k in self.bodies.work.keys})
+
     def _restore_step_state(self, st) -> None:
-        self.a.from_numpy(st["a"])
-        self.drho.from_numpy(st["drho"])
-        self.clock.from_numpy({k: st[f"clock.{k}"] for k in self.clock.keys})
-        self.bodies.work.from_numpy({k: st[f"bodies.{k}"] for k in self.bodies.work.keys})
+        """The stored rates, the device clock and the bodies' work (a part of `restore`)."""
+        self.particles.write({"a": st["a"], "drho": st["drho"]})
+        self._restore_clock(st)
 
     def advance_to(self, t_stop: float, interrupt=None) -> int:
         """Advance to exactly t_stop (the last steps are clipped); return the steps taken.
@@ -279,24 +271,21 @@ class Simulation:
             return np.zeros(0), np.zeros((0, 0))
         return self.pressure_probes.history()
 
-    def _storage_state(self) -> dict:
-        kind = self.kind.to_numpy()
-        return {
-            "t": np.float64(self.t),
-            "id": self.pid.to_numpy().astype(np.int64) + 1,
-            "kind": kind,
-            "x": self.x.to_numpy(),
-            "v": self.v.to_numpy(),
-            "rho": self.rho.to_numpy(),
-            "p": self.p.to_numpy(),
-            "m": np.where(kind == Kind.FLUID, self.m, 0.0).astype(np.float32),
-        }
+    def _storage_state(self, extra: tuple = ()) -> dict:
+        """`state()`'s arrays in storage order, and the particle fields `extra`: one copy."""
+        st = self.particles.read(("pid", "kind", "x", "v", "rho", "p") + tuple(extra))
+        kind = st["kind"]
+        out = {"t": np.float64(self.t), "id": st.pop("pid").astype(np.int64) + 1, "kind": kind}
+        out.update((k, st[k]) for k in ("x", "v", "rho", "p"))
+        out["m"] = np.where(kind == Kind.FLUID, self.m, 0.0).astype(np.float32)
+        out.update((k, st[k]) for k in extra)
+        return out
 
     def state(self) -> dict:
         """All particles as numpy arrays in id order (fluid first, ids 1..N): t, id, kind
         (0 fluid, 1 wall, 2 body), x, v, rho, p, m."""
         st = self._storage_state()
-        order = self._id_order()
+        order = np.argsort(st["id"], kind="stable")
         return {k: (v if k == "t" else v[order]) for k, v in st.items()}
 
     def initial_positions(self) -> np.ndarray:
@@ -308,15 +297,13 @@ class Simulation:
         """Everything needed to continue the run exactly, each array by name and in storage
         order (`id` gives each row's particle): `state()`'s arrays plus the stored rates,
         the device clock, the guard counter and the effects' fields."""
-        out = self._storage_state()
-        out.update(self._step_state())
+        effect_fields = tuple(n for n in self.particles.fields if n not in self.particles.CORE)
+        out = self._storage_state(("a", "drho") + effect_fields)
+        out.update(self._clock_state())
         out["t_host"] = np.float64(self.t)
         out["steps"] = np.int64(self.steps)
         out["launches"] = np.int64(self.integrator.launched)
         out["corrections"] = np.int64(self.walls.corrections[None])
-        for name, f in self.particles.fields.items():
-            if name not in self.particles.CORE:
-                out[name] = f.to_numpy()
         return out
 
     def restore(self, z) -> None:
@@ -333,20 +320,16 @@ class Simulation:
             raise SnapshotError(f"snapshot has {len(z['kind'])} particles of other kinds than the scene's {self.N}")
         # The snapshot's storage order: ids, and the initial positions that go with them.
         zpid = (np.asarray(z["id"]) - 1).astype(np.int32)
-        x0_by_id = self.x0.to_numpy()[self._id_order()]
-        self.pid.from_numpy(zpid)
-        self.x0.from_numpy(x0_by_id[zpid])
+        now = self.particles.read(("pid", "x0"))
+        x0_by_id = now["x0"][np.argsort(now["pid"], kind="stable")]
+        arrays = {"pid": zpid, "x0": x0_by_id[zpid]}
+        arrays.update((k, z[k]) for k in ("x", "v", "rho", "p", "a", "drho"))
+        arrays.update((n, z[n]) for n in self.particles.fields if n not in self.particles.CORE)
+        self.particles.write(arrays)
         self._update_index()
-        self.x.from_numpy(z["x"])
-        self.v.from_numpy(z["v"])
-        self.rho.from_numpy(z["rho"])
-        self.p.from_numpy(z["p"])
         self.equations.refresh_p_rho2()
-        self._restore_step_state(z)
+        self._restore_clock(z)
         self.walls.corrections[None] = int(z["corrections"])
-        for name, f in self.particles.fields.items():
-            if name not in self.particles.CORE:
-                f.from_numpy(z[name])
         self.t = float(z["t_host"])
         self.steps = int(z["steps"])
         self.integrator.launched = int(z["launches"])

@@ -69,6 +69,10 @@ class Walls:
 
     @ti.kernel
     def compute_wall_pressure(self):
+        self.wall_pressure()
+
+    @ti.func
+    def wall_pressure(self):
         """Pressure of every boundary particle by Adami's wall condition (`pressure_at`),
         a_w its body's prescribed acceleration; rho_w from the inverse EOS."""
         sim = self.sim
@@ -98,14 +102,14 @@ class Walls:
         return inside
 
     @ti.func
-    def _push_out_of_box(self, i, lo, hi, vel_wall, avoid_fixed: ti.template()):
-        """If particle i's centre is inside the box [lo, hi], move it to the nearest face and
+    def _push_out_of_box(self, i, x: ti.template(), v: ti.template(), lo, hi, vel_wall, avoid_fixed: ti.template()):
+        """If particle i's centre x is inside the box [lo, hi], move it to the nearest face and
         remove the velocity component into that face (relative to the wall); count it.
         With avoid_fixed (a moving body), a face whose outside lies in a fixed solid is
         passed over: a particle caught under a gate closing onto the floor leaves sideways
         instead of into the floor (the nearest face, if every face is blocked)."""
         sim = self.sim
-        xi = sim.x[i]
+        xi = x  # the centre as it came in (x is updated in place)
         if ti.static(avoid_fixed):
             # A gap thinner than dx/2 between the body and a fixed solid is closed to the
             # fluid: a particle in it (a gate closing onto the floor) leaves by a free face
@@ -156,10 +160,10 @@ class Walls:
             for d in ti.static(range(sim.dim)):
                 if d == axis:
                     n[d] = sign
-                    sim.x[i][d] = (hi[d] if sign > 0 else lo[d]) + sign * eps
-            vn = (sim.v[i] - vel_wall).dot(n)
+                    x[d] = (hi[d] if sign > 0 else lo[d]) + sign * eps
+            vn = (v - vel_wall).dot(n)
             if vn < 0.0:
-                sim.v[i] -= vn * n
+                v -= vn * n
                 self._absorb(i, 0.5 * vn * vn)
             ti.atomic_add(self.corrections[None], 1)
 
@@ -171,11 +175,12 @@ class Walls:
             e.absorb(i, q)
 
     @ti.func
-    def _keep_in_tank(self, i, lo, hi, outer_lo, outer_hi, open_top: ti.template()):
-        """A centre inside a tank's walls goes back into the tank's interior [lo, hi]
+    def _keep_in_tank(self, i, x: ti.template(), v: ti.template(), lo, hi, outer_lo, outer_hi,
+                      open_top: ti.template()):
+        """A centre x inside a tank's walls goes back into the tank's interior [lo, hi]
         (coordinates clamped; the velocity into the wall removed); counted."""
         sim = self.sim
-        xi = sim.x[i]
+        xi = x  # the centre as it came in (x is updated in place)
         in_outer = True
         in_inner = True
         for d in ti.static(range(sim.dim)):
@@ -186,33 +191,46 @@ class Walls:
                 in_inner = False
         if in_outer and not in_inner:
             eps = 1e-4 * sim.dx
-            v_before = sim.v[i]
+            v_before = v
             for d in ti.static(range(sim.dim)):
                 if xi[d] < lo[d]:
-                    sim.x[i][d] = lo[d] + eps
-                    sim.v[i][d] = ti.max(sim.v[i][d], 0.0)
+                    x[d] = lo[d] + eps
+                    v[d] = ti.max(v[d], 0.0)
                 if ti.static(not (open_top and d == sim.dim - 1)):
                     if xi[d] > hi[d]:
-                        sim.x[i][d] = hi[d] - eps
-                        sim.v[i][d] = ti.min(sim.v[i][d], 0.0)
-            self._absorb(i, 0.5 * (v_before.dot(v_before) - sim.v[i].dot(sim.v[i])))
+                        x[d] = hi[d] - eps
+                        v[d] = ti.min(v[d], 0.0)
+            self._absorb(i, 0.5 * (v_before.dot(v_before) - v.dot(v)))
             ti.atomic_add(self.corrections[None], 1)
 
     @ti.func
     def keep_out_of_solids(self, i):
         """Last-resort non-penetration guard (the Adami pressure keeps fluid out; in violent
         impacts a centre can still cross a wall surface by a fraction of dx). Counted in the
-        `boundary_corrections` output so that its use is visible."""
+        `boundary_corrections` output so that its use is visible. Two passes (a push out of
+        one solid can end inside another) over local copies of x_i and v_i, as a loop at run
+        time: one copy of the code to compile (two copies took 7 s more for the gate scene).
+        On the fields themselves the loop gave other results (Taichi 1.7's CPU backend)."""
+        sim = self.sim
+        xi = sim.x[i]
+        vi = sim.v[i]
+        for _ in range(2):
+            self._guard_pass(i, xi, vi)
+        sim.x[i] = xi
+        sim.v[i] = vi
+
+    @ti.func
+    def _guard_pass(self, i, x: ti.template(), v: ti.template()):
         sim = self.sim
         tanks = ti.static(self.solids.tanks)
         for k in ti.static(range(len(tanks))):
-            self._keep_in_tank(i, ti.Vector(tanks[k].lo, dt=ti.f32), ti.Vector(tanks[k].hi, dt=ti.f32),
+            self._keep_in_tank(i, x, v, ti.Vector(tanks[k].lo, dt=ti.f32), ti.Vector(tanks[k].hi, dt=ti.f32),
                                ti.Vector(tanks[k].outer_lo, dt=ti.f32), ti.Vector(tanks[k].outer_hi, dt=ti.f32),
                                tanks[k].open_top)
         for k in ti.static(range(len(self.solids.blocks))):
             lo, hi = self.solids.blocks[k]
-            self._push_out_of_box(i, ti.Vector(lo, dt=ti.f32), ti.Vector(hi, dt=ti.f32),
+            self._push_out_of_box(i, x, v, ti.Vector(lo, dt=ti.f32), ti.Vector(hi, dt=ti.f32),
                                   ti.Vector.zero(ti.f32, sim.dim), False)
         for b in ti.static(range(sim.n_bodies)):
             lo, hi = sim.bodies.box(b)
-            self._push_out_of_box(i, lo, hi, sim.bodies.velocity(b), True)
+            self._push_out_of_box(i, x, v, lo, hi, sim.bodies.velocity(b), True)
