@@ -94,7 +94,8 @@ MUTATIONS = (
              (OPS, RELAX)),
     Mutation("warmup_without_restore", "warmup() puts back only the rates and the clock (the restart bugs)",
              (("tisph/simulation.py", "        self.restore(keep)\n        ti.sync()",
-               "        self._restore_step_state(keep)\n        ti.sync()"),),
+               "        self.particles.write({\"a\": keep[\"a\"], \"drho\": keep[\"drho\"]})\n"
+               "        self._restore_clock(keep)\n        ti.sync()"),),
              (RESTART,)),
     Mutation("deterministic_ignored", "--deterministic does not serialise the counting sort",
              (("tisph/simulation.py", "self.serial_light, serial_count=self.deterministic, n_fluid=self.nf,",

@@ -45,13 +45,9 @@ class Equations:
 
     @ti.kernel
     def refresh_p_rho2(self):
-        for i in range(self.sim.N):
-            self.refresh_p_rho2_of(i)
-
-    @ti.func
-    def refresh_p_rho2_of(self, i):
         sim = self.sim
-        sim.p_rho2[i] = sim.p[i] / (sim.rho[i] * sim.rho[i])
+        for i in range(sim.N):
+            sim.p_rho2[i] = sim.p[i] / (sim.rho[i] * sim.rho[i])
 
     @ti.func
     def _density_task(self, i, j, xij, r, ret: ti.template()):

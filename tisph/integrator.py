@@ -87,13 +87,11 @@ class Integrator:
     @ti.func
     def _predict(self):
         """Choose dt (clipped to land on t_stop); fluid to the half step; bodies to t + dt/2.
-        Starting: bodies where their laws put them now, p/rho^2 of every particle."""
+        Starting: bodies where their laws put them now."""
         sim = self.sim
         for _ in range(1):
             if self.starting[None] == 1:
                 sim.bodies.evaluate(self.clock[None].tau)
-                for i in range(sim.N):  # serial, once per run
-                    sim.equations.refresh_p_rho2_of(i)
                 continue
             t = self.clock[None].t
             dt = self.clock[None].dt_next
@@ -163,6 +161,7 @@ class Integrator:
         """Bring the state at t = 0 in line (Simulation construction): bodies placed, p/rho^2,
         grid, density, wall pressure, the first forces and dt, by the step kernel itself
         with the clock and the particles' update passed over (so it compiles once)."""
+        self.sim.equations.refresh_p_rho2()
         self.starting[None] = 1
         self.fused_step()
         self.starting[None] = 0

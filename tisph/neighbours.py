@@ -48,6 +48,7 @@ class NeighbourGrid:
         self.n_blocks = layout.n_blocks
         self.serial_light = serial_light
         self.serial_count = serial_light or serial_count  # fixes the order within cells
+        self._moving = None  # (field, scratch) pairs that `reorder` permutes, fixed at its first call
         # Per cell: cell_count, cell_fluid, cell_start, fluid_start; per scan block: block_sum,
         # block_fluid; per particle: cell_of, rank, sorted_ids (int32 each).
         for name, length in layout.arrays:
@@ -282,7 +283,7 @@ class NeighbourGrid:
         to permute through. The grid then describes the old order: build again before the
         next neighbour loop."""
         moving = tuple((f, scratch(f)) for f in fields)
-        if getattr(self, "_moving", None) is None:
+        if self._moving is None:
             self._moving = moving
         elif any(a is not b for pair, old in zip(moving, self._moving) for a, b in zip(pair, old)) \
                 or len(moving) != len(self._moving):

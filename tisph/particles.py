@@ -163,8 +163,7 @@ class Particles:
         """{name: numpy array} of the fields `names`, as `to_numpy` gives them."""
         names = tuple(names)
         get, _, layout, width = self._io(names)
-        b32 = np.zeros((self.n, max(width[0], 1)), np.float32)
-        bi = np.zeros((self.n, max(width[1], 1)), np.int32)
+        b32, bi = self._blocks(width)
         get(b32, bi)
         out = {}
         for name, is_int, col, comps in layout:
@@ -176,8 +175,7 @@ class Particles:
         """Set the fields named in `arrays` from numpy arrays shaped as `to_numpy` gives them."""
         names = tuple(arrays)
         _, put, layout, width = self._io(names)
-        b32 = np.zeros((self.n, max(width[0], 1)), np.float32)
-        bi = np.zeros((self.n, max(width[1], 1)), np.int32)
+        b32, bi = self._blocks(width)
         for name, is_int, col, comps in layout:
             block = bi if is_int else b32
             a = np.asarray(arrays[name])
@@ -189,6 +187,15 @@ class Particles:
             else:
                 block[:, col:col + comps] = a
         put(b32, bi)
+
+    def _blocks(self, width):
+        """The float32 and int32 host arrays of a copy (one column at least)."""
+        return (np.zeros((self.n, max(width[0], 1)), np.float32),
+                np.zeros((self.n, max(width[1], 1)), np.int32))
+
+    def effect_fields(self) -> tuple:
+        """Names of the fields the effects added (all but the core ones)."""
+        return tuple(n for n in self.fields if n not in self.CORE)
 
     def _io(self, names: tuple):
         if names in self._io_kernels:

@@ -197,9 +197,9 @@ class Simulation:
         self.grid.reorder(moving, self.particles.scratch)
         self._update_index()
 
-    def _id_order(self) -> np.ndarray:
-        """Storage indices in particle-id order."""
-        return np.argsort(self.pid.to_numpy(), kind="stable")
+    def _id_order(self, ids=None) -> np.ndarray:
+        """Storage indices in particle-id order (of `ids`, the ids in storage order, if given)."""
+        return np.argsort(self.pid.to_numpy() if ids is None else ids, kind="stable")
 
     def warmup(self):
         """Compile every kernel of the step and of the outputs without changing the state:
@@ -226,11 +226,6 @@ class Simulation:
     def _restore_clock(self, st) -> None:
         self.integrator.clock_io.write({k: st[f"clock.{k}"] for k in self.clock.keys})
         self.bodies.work_io.write({k: st[f"bodies.{k}"] for k in self.bodies.work.keys})
-
-    def _restore_step_state(self, st) -> None:
-        """The stored rates, the device clock and the bodies' work (a part of `restore`)."""
-        self.particles.write({"a": st["a"], "drho": st["drho"]})
-        self._restore_clock(st)
 
     def advance_to(self, t_stop: float, interrupt=None) -> int:
         """Advance to exactly t_stop (the last steps are clipped); return the steps taken.
@@ -285,7 +280,7 @@ class Simulation:
         """All particles as numpy arrays in id order (fluid first, ids 1..N): t, id, kind
         (0 fluid, 1 wall, 2 body), x, v, rho, p, m."""
         st = self._storage_state()
-        order = np.argsort(st["id"], kind="stable")
+        order = self._id_order(st["id"])
         return {k: (v if k == "t" else v[order]) for k, v in st.items()}
 
     def initial_positions(self) -> np.ndarray:
@@ -297,8 +292,7 @@ class Simulation:
         """Everything needed to continue the run exactly, each array by name and in storage
         order (`id` gives each row's particle): `state()`'s arrays plus the stored rates,
         the device clock, the guard counter and the effects' fields."""
-        effect_fields = tuple(n for n in self.particles.fields if n not in self.particles.CORE)
-        out = self._storage_state(("a", "drho") + effect_fields)
+        out = self._storage_state(("a", "drho") + self.particles.effect_fields())
         out.update(self._clock_state())
         out["t_host"] = np.float64(self.t)
         out["steps"] = np.int64(self.steps)
@@ -310,7 +304,7 @@ class Simulation:
         """Continue from a snapshot written by `snapshot_arrays` (an npz mapping)."""
         need = ["x", "v", "rho", "p", "kind", "a", "drho", "t_host", "steps", "launches", "corrections"]
         need += [f"clock.{k}" for k in self.clock.keys] + [f"bodies.{k}" for k in self.bodies.work.keys]
-        need += [n for n in self.particles.fields if n not in self.particles.CORE]
+        need += self.particles.effect_fields()
         missing = [k for k in need if k not in z]
         if missing:
             raise SnapshotError(f"not a restart snapshot of this scene: no {', '.join(missing)}"
@@ -321,10 +315,10 @@ class Simulation:
         # The snapshot's storage order: ids, and the initial positions that go with them.
         zpid = (np.asarray(z["id"]) - 1).astype(np.int32)
         now = self.particles.read(("pid", "x0"))
-        x0_by_id = now["x0"][np.argsort(now["pid"], kind="stable")]
+        x0_by_id = now["x0"][self._id_order(now["pid"])]
         arrays = {"pid": zpid, "x0": x0_by_id[zpid]}
         arrays.update((k, z[k]) for k in ("x", "v", "rho", "p", "a", "drho"))
-        arrays.update((n, z[n]) for n in self.particles.fields if n not in self.particles.CORE)
+        arrays.update((n, z[n]) for n in self.particles.effect_fields())
         self.particles.write(arrays)
         self._update_index()
         self.equations.refresh_p_rho2()
