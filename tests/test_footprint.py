@@ -141,5 +141,5 @@ def test_gpu_memory_from_nvidia_smi(tmp_path, monkeypatch):
     footprint.check_fits(big, fp, "cuda")
     monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0")
     huge = load_scene("gate", ["dx=0.0001"])  # fields 9.5 GB
-    with pytest.raises(UsageError, match="need about 16.1 GB; this GPU has 4.29 GB available"):
+    with pytest.raises(UsageError, match="need about 16.5 GB; this GPU has 4.29 GB available"):
         footprint.check_fits(huge, footprint.estimate(huge), "cuda")

@@ -48,6 +48,8 @@ def _grid_pairs(pts, lo, hi, radius, serial, nf=None, k=1, fluid_only=False, ret
     ccount = grid.cell_count.to_numpy()
     cfluid = grid.cell_fluid.to_numpy()
     order = grid.sorted_ids.to_numpy()
+    fluid_order = grid.fluid_ids.to_numpy()
+    fstarts = grid.fluid_start.to_numpy()
     tree.destroy()
     assert counts.max() < maxn
     # Within each cell the fluid particles (index < nf) come first.
@@ -55,6 +57,9 @@ def _grid_pairs(pts, lo, hi, radius, serial, nf=None, k=1, fluid_only=False, ret
     for c in np.nonzero(ccount)[0]:
         members = order[starts[c]: starts[c] + ccount[c]]
         assert np.all(members[: cfluid[c]] < nf) and np.all(members[cfluid[c]:] >= nf)
+        # fluid_ids holds the same fluid in the same order (the fluid-only rows read it).
+        np.testing.assert_array_equal(fluid_order[fstarts[c]: fstarts[c] + cfluid[c]], members[: cfluid[c]])
+    assert sorted(fluid_order[:nf]) == list(range(nf))
     pairs = {(i, int(j)) for i in range(n) for j in nb[i, : counts[i]]}
     if return_order:
         pos = np.empty(n, dtype=np.int64)

@@ -315,7 +315,7 @@ def test_run_view_study_refuse_a_scene_that_does_not_fit(tmp_path):
         assert res.returncode == 2 and len(lines) == 1, res.stderr
         assert lines[0].startswith("tisph: error: ") and "gate.toml: 111387018 particles need about " in lines[0]
         # the window's GGUI buffers come on top in `view`
-        assert ("about 31.3 GB" in lines[0]) == (cmd[0] != "view")
+        assert ("about 31.7 GB" in lines[0]) == (cmd[0] != "view")
         assert "; --max-memory allows 8 GB (raise with --max-memory GB or use a coarser dx)" in lines[0]
     assert list(tmp_path.iterdir()) == []
     # refused before Taichi is even imported

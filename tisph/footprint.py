@@ -109,7 +109,8 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
     d = scene.derived
     dim = scene.dim
     n = d.n_fluid + d.n_wall + d.n_body
-    grid = geometry.grid_layout(n, d.domain.min, d.domain.max, d.radius / geometry.CELLS_PER_RADIUS[dim])
+    grid = geometry.grid_layout(n, d.domain.min, d.domain.max, d.radius / geometry.CELLS_PER_RADIUS[dim],
+                                d.n_fluid)
     fx = scene_particle_fields(scene)
     fp = Footprint(n=n, n_fluid=d.n_fluid, dim=dim, grid=grid)
     fp.device["particles"] = fields_bytes(n, dim, CORE_FIELDS)

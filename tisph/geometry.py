@@ -84,16 +84,16 @@ class GridLayout:
         return 4 * sum(n for _, n in self.arrays)
 
 
-def grid_layout(n: int, lo, hi, cell: float) -> GridLayout:
+def grid_layout(n: int, lo, hi, cell: float, n_fluid: int | None = None) -> GridLayout:
     """Cells per axis ceil((hi - lo) / cell); per cell its count, fluid count, start and start in
     the fluid's order, per block of GRID_SCAN_BLOCK cells the partial sums of both, per particle
-    its cell, rank and sorted index."""
+    its cell, rank and sorted index, per fluid particle its index in the fluid's cell order."""
     res = tuple(max(1, int(math.ceil((float(h) - float(l)) / float(cell)))) for l, h in zip(lo, hi))
     n_cells = math.prod(res)
     n_blocks = (n_cells + GRID_SCAN_BLOCK - 1) // GRID_SCAN_BLOCK
     arrays = (("cell_count", n_cells), ("cell_fluid", n_cells), ("cell_start", n_cells),
               ("fluid_start", n_cells), ("block_sum", n_blocks), ("block_fluid", n_blocks),
-              ("cell_of", n), ("rank", n), ("sorted_ids", n))
+              ("cell_of", n), ("rank", n), ("sorted_ids", n), ("fluid_ids", n if n_fluid is None else max(1, n_fluid)))
     return GridLayout(res, n_cells, n_blocks, arrays)
 
 

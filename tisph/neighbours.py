@@ -5,8 +5,9 @@ in the (2k+1)^dim cells around its own; smaller cells (k = 2) visit fewer candid
 particle: (5/2)^dim h^dim instead of 3^dim h^dim for a support radius 2h, 42 % fewer in
 3D. The build is: count particles per cell (atomic), an exclusive prefix sum over the
 cells, then a scatter of particle indices into cell order with the fluid particles first
-in each cell, so that passes which need only fluid neighbours (the wall pressure, the
-sensors) visit nothing else and a wall far from the water costs a few loads. No O(N^2)
+in each cell, and of the fluid's alone into `fluid_ids`, so that passes which need only
+fluid neighbours (the wall pressure, the sensors) visit nothing else and a wall far from
+the water costs a few loads. No O(N^2)
 pass anywhere. The prefix sum is written here (blocked: serial scans inside blocks run in
 parallel, one short serial scan over block sums, a parallel add) because Taichi 1.7's
 `PrefixSumExecutor` refuses the x64 backend and was seen to return wrong sums on Vulkan
@@ -42,7 +43,7 @@ class NeighbourGrid:
         self.k = int(cells_per_radius)
         self.cell = float(radius) / self.k
         self.lo = [float(v) for v in lo]
-        layout = grid_layout(n, lo, hi, self.cell)  # the one declaration of the grid's arrays
+        layout = grid_layout(n, lo, hi, self.cell, self.nf)  # the one declaration of the grid's arrays
         self.res = list(layout.res)
         self.n_cells = layout.n_cells
         self.n_blocks = layout.n_blocks
@@ -132,6 +133,8 @@ class NeighbourGrid:
             slot = self.rank[i]
             if i >= self.nf:
                 slot += self.cell_fluid[c]
+            else:
+                self.fluid_ids[self.fluid_start[c] + slot] = i
             self.sorted_ids[self.cell_start[c] + slot] = i
 
     @ti.func
@@ -161,8 +164,8 @@ class NeighbourGrid:
     @ti.func
     def for_each_fluid_near(self, i, xi, x: ti.template(), radius: ti.template(), task: ti.template(),
                             ret: ti.template()):
-        """As `for_each_near`, over fluid particles only (the first `cell_fluid` of each cell):
-        a point with no water near it visits no particle at all."""
+        """As `for_each_near`, over fluid particles only (`fluid_ids`, the fluid in cell order,
+        so each row is one range again): a point with no water near it visits no particle."""
         self._visit(i, xi, x, radius, task, ret, True)
 
     @ti.func
@@ -191,7 +194,11 @@ class NeighbourGrid:
     def _visit(self, i, xi, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template(),
                fluid_only: ti.template()):
         """The rows of cells around xi: each row one range of `sorted_ids` (all particles), or
-        cell by cell its first `cell_fluid` entries (fluid_only)."""
+        its range of `fluid_ids` (fluid_only; the same j in the same order as the first
+        `cell_fluid` entries of each cell's range of `sorted_ids`, one loop instead of one per
+        cell: in `tisph bench --sizes 3d:0.01` the wall pass fell from 14 % to 8 % of a step).
+        The sums agree to round-off, not bitwise (LLVM's fast math reassociates the one loop's
+        sums differently)."""
         ci, lo_last, n_last = self._rows(xi)
         axes = ti.static(max(1, self.dim - 1))
         if ti.static(fluid_only or self.dim < 3):
@@ -199,20 +206,21 @@ class NeighbourGrid:
                 inside, first = self._row(ci, lo_last, off)
                 if inside:
                     if ti.static(fluid_only):
-                        for q in range(n_last + 1):
-                            start = self.cell_start[first + q]
-                            self._visit_range(i, xi, x, radius, task, ret, start, start + self.cell_fluid[first + q])
+                        start = self.fluid_start[first]
+                        end = self.fluid_start[first + n_last] + self.cell_fluid[first + n_last]
+                        self._visit_range(i, xi, x, radius, task, ret, start, end, self.fluid_ids)
                     else:
                         start, end = self._row_span(first, n_last)
-                        self._visit_range(i, xi, x, radius, task, ret, start, end)
+                        self._visit_range(i, xi, x, radius, task, ret, start, end, self.sorted_ids)
         else:
             self._visit_buffered(i, xi, x, radius, task, ret, ci, lo_last, n_last)
 
     @ti.func
     def _visit_range(self, i, xi, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template(),
-                     start, end):
+                     start, end, ids: ti.template()):
+        """Every j = ids[start..end) within the radius."""
         for k in range(start, end):
-            j = self.sorted_ids[k]
+            j = ids[k]
             xij = xi - x[j]
             r2 = xij.dot(xij)
             if r2 < radius * radius:
