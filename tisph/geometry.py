@@ -84,7 +84,7 @@ class GridLayout:
         return 4 * sum(n for _, n in self.arrays)
 
 
-def grid_layout(n: int, lo, hi, cell: float, n_fluid: int | None = None) -> GridLayout:
+def grid_layout(n: int, lo, hi, cell: float, n_fluid: int) -> GridLayout:
     """Cells per axis ceil((hi - lo) / cell); per cell its count, fluid count, start and start in
     the fluid's order, per block of GRID_SCAN_BLOCK cells the partial sums of both, per particle
     its cell, rank and sorted index, per fluid particle its index in the fluid's cell order."""
@@ -93,7 +93,7 @@ def grid_layout(n: int, lo, hi, cell: float, n_fluid: int | None = None) -> Grid
     n_blocks = (n_cells + GRID_SCAN_BLOCK - 1) // GRID_SCAN_BLOCK
     arrays = (("cell_count", n_cells), ("cell_fluid", n_cells), ("cell_start", n_cells),
               ("fluid_start", n_cells), ("block_sum", n_blocks), ("block_fluid", n_blocks),
-              ("cell_of", n), ("rank", n), ("sorted_ids", n), ("fluid_ids", n if n_fluid is None else max(1, n_fluid)))
+              ("cell_of", n), ("rank", n), ("sorted_ids", n), ("fluid_ids", max(1, n_fluid)))
     return GridLayout(res, n_cells, n_blocks, arrays)
 
 

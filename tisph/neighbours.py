@@ -56,6 +56,9 @@ class NeighbourGrid:
             f = ti.field(ti.i32)
             fb.dense(ti.i, length).place(f)
             setattr(self, name, f)
+        # A row's starts, counts and ids: all particles (False) or the fluid only (True).
+        self._row_arrays = {False: (self.cell_start, self.cell_count, self.sorted_ids),
+                            True: (self.fluid_start, self.cell_fluid, self.fluid_ids)}
 
     @ti.func
     def cell_coord(self, xi):
@@ -186,9 +189,11 @@ class NeighbourGrid:
         return inside, self.linear(c)
 
     @ti.func
-    def _row_span(self, first, n_last):
-        """The range of `sorted_ids` holding every particle of the row's cells first..first+n_last."""
-        return self.cell_start[first], self.cell_start[first + n_last] + self.cell_count[first + n_last]
+    def _row_span(self, first, n_last, fluid_only: ti.template()):
+        """The range of `sorted_ids` holding every particle of the row's cells first..first+n_last,
+        or (fluid_only) of `fluid_ids` holding their fluid."""
+        starts, counts = ti.static(*self._row_arrays[fluid_only][:2])
+        return starts[first], starts[first + n_last] + counts[first + n_last]
 
     @ti.func
     def _visit(self, i, xi, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template(),
@@ -205,13 +210,9 @@ class NeighbourGrid:
             for off in ti.grouped(ti.ndrange(*([(-self.k, self.k + 1)] * axes))):
                 inside, first = self._row(ci, lo_last, off)
                 if inside:
-                    if ti.static(fluid_only):
-                        start = self.fluid_start[first]
-                        end = self.fluid_start[first + n_last] + self.cell_fluid[first + n_last]
-                        self._visit_range(i, xi, x, radius, task, ret, start, end, self.fluid_ids)
-                    else:
-                        start, end = self._row_span(first, n_last)
-                        self._visit_range(i, xi, x, radius, task, ret, start, end, self.sorted_ids)
+                    start, end = self._row_span(first, n_last, fluid_only)
+                    ids = ti.static(self._row_arrays[fluid_only][2])
+                    self._visit_range(i, xi, x, radius, task, ret, start, end, ids)
         else:
             self._visit_buffered(i, xi, x, radius, task, ret, ci, lo_last, n_last)
 
@@ -253,7 +254,7 @@ class NeighbourGrid:
                     off[d] = (row // ti.static(side ** (axes - 1 - d))) % side - self.k
                 inside, first = self._row(ci, lo_last, off)
                 if inside:
-                    start, end = self._row_span(first, n_last)
+                    start, end = self._row_span(first, n_last, False)
             k = start
             while True:
                 while k < end and n < PAIR_BUFFER:
