@@ -1,5 +1,6 @@
 """Wall pressure sensors (`output.pressure_probes`) against the hydrostatic pressure, on
-fixed walls and on a moving body; their file and their errors."""
+fixed walls and on a moving body; their file and their errors. Level gauges read as wire
+probes on water that stands on the floor, on a block, and that does not."""
 
 import csv
 import math
@@ -10,9 +11,34 @@ import pytest
 from conftest import SCENES, make_sim
 from tisph import cli
 from tisph.errors import SceneError
-from tisph.scene import load_scene
+from tisph.scene import from_dict, load_scene
 
 G = 9.81
+
+
+def test_gauges_read_floor_plus_wetted_length_as_a_wire_probe():
+    """Blocks of water placed at t = 0 in a 2D tank with a 0.2 m high block on its floor
+    (x 0.6..0.8). A wire probe reads the floor it stands on plus the wetted length of the
+    wire (the MARIN dam break's gauges; water thrown over a gauge onto a dry bed is not a
+    deep column). Expected, gauge by gauge: a 0.3 m column with a 0.1 m slab above it 0.4;
+    a 0.08 m slab over the dry floor 0.08 (the first wet stretch's top, as read before,
+    0.58); a 0.1 m column on the block 0.3; a 0.06 m slab over the dry block 0.2 + 0.06;
+    a 0.1 m layer 0.03 m above the floor, less than the kernel support 2h = 0.052 m (a
+    kernel-scale gap, as under a thin film on the floor, not resolved air) 0.13; a dry line
+    0. Measured: within 0.06 mm of each (crossings interpolated on the lattice), bound 1 mm."""
+    fluids = [((0.0, 0.0), (0.25, 0.3)), ((0.0, 0.6), (0.25, 0.7)), ((0.4, 0.5), (0.56, 0.58)),
+              ((0.6, 0.2), (0.7, 0.3)), ((0.72, 0.5), (0.8, 0.56)), ((0.84, 0.03), (0.96, 0.13))]
+    sim = make_sim(from_dict({
+        "dim": 2, "dx": 0.02, "end_time": 1.0,
+        "fluid": [{"min": list(a), "max": list(b)} for a, b in fluids],
+        "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": [1.0, 1.0]},
+                 {"kind": "box", "min": [0.6, 0.0], "max": [0.8, 0.2]}],
+        "effects": {"gravity": {"kind": "uniform", "g": [0.0, -G]}},
+        "output": {"interval": 0.1, "gauges": [0.12, 0.48, 0.65, 0.76, 0.9, 0.325]}}))
+    d = sim.diagnostics()
+    sim.close()
+    levels = [d[f"level_{k}"] for k in range(6)]
+    assert levels == pytest.approx([0.4, 0.08, 0.3, 0.26, 0.13, 0.0], abs=1e-3), levels
 
 
 def _still(probes, extra=()):

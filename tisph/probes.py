@@ -1,5 +1,5 @@
 """What the outputs sample at points: tracked particles (the paper's particles 400 and
-1352), level gauges (the water level on a vertical line) and wall pressure sensors."""
+1352), level gauges (the water level on a vertical line, as a wire probe reads it) and wall pressure sensors."""
 
 import numpy as np
 import taichi as ti
@@ -41,39 +41,97 @@ class Probes:
         sim = self.sim
         ret[0] += sim.m / sim.rho[j] * sim.kernel.W(r)
 
+    @ti.func
+    def _solid_task(self, i, j, xij, r, ret: ti.template()):
+        """The solid's kernel sum: wall and body particles, each the volume dx^d of its lattice."""
+        sim = self.sim
+        if j >= sim.nf:
+            ret[0] += ti.static(sim.dx**sim.dim) * sim.kernel.W(r)
+
+    @ti.func
+    def _crossing(self, z, s_prev, s):
+        """Where the sample values s_prev (at z - dz) and s (at z) cross 1/2, linearly."""
+        return z - self.dz + self.dz * (s_prev - 0.5) / (s_prev - s)
+
     @ti.kernel
     def _gauge_levels(self):
-        """The free surface on each gauge's vertical line, where the fluid's kernel sum
-        sum_j (m_j / rho_j) W(|z - x_j|) (1 in the water, 0 in air) falls through 1/2 above
-        the water's bottom, interpolated between sample points dx/2 apart: the surface
-        elevation of DualSPHysics' MeasureTool (mass threshold 0.5), which, unlike the
-        highest particle, does not read spray or a detached jet above the gauge as water
-        depth. 0 where no water is on the line; a line full of water reads the domain top."""
+        """The water level on each gauge's vertical line, read as a wire wave probe reads it:
+        the elevation of the floor plus the wetted length of the line.
+
+        Water is where the fluid's kernel sum sum_j (m_j / rho_j) W(|z - x_j|) (1 in the
+        water, 0 in air) is at least 1/2, solid where the walls' sum is; the crossings are
+        interpolated between sample points dx/2 apart (DualSPHysics' MeasureTool uses the same
+        mass threshold 0.5). Water standing on the floor reads the surface of that column plus
+        the length of any wet stretch above it (spray or a sheet crossing the line); water
+        that does not (a jet thrown over the gauge onto a dry bed: an empty stretch, fluid
+        plus solid sum below 1/2, of at least the kernel support 2h between the highest solid
+        below it and the water; a shorter one is the kernel-scale gap under a thin film, not
+        resolved air) reads the floor's top plus the wetted length, not the jet's elevation. 0 where no water is on
+        the line; a line full of water reads the domain top."""
         sim = self.sim
         for _ in range(1):
             for k in ti.static(range(len(self.gauges))):
                 p = ti.Vector.zero(ti.f32, sim.dim)
                 for d in ti.static(range(sim.dim - 1)):
                     p[d] = self.gauges[k][d]
-                level = 0.0
-                wet = False
-                done = False
+                floor = self.z0  # the top of the highest solid below the first water
+                in_solid = False
+                n_empty = 0  # empty samples in a row since that solid
+                gap = False  # an empty stretch of at least 2h between that solid and the first water
+                wet = False  # the current sample is in water
+                first = 0  # 0: no water yet, 1: in the first wet stretch, 2: past it
+                top_first = 0.0  # the upper end of the first wet stretch
+                z_up = 0.0  # the lower end of the current wet stretch
+                length = 0.0  # the wetted length of the stretches above the first one
                 s_prev = 0.0
+                w_prev = 0.0
+                top = self.z0 + (self.n_z - 1) * self.dz
                 for q in range(self.n_z):
-                    if not done:
-                        z = self.z0 + q * self.dz
-                        p[sim.dim - 1] = z
-                        acc = ti.Vector([0.0])
-                        sim.grid.for_each_fluid_near(-1, p, sim.x, sim.radius, self._shepard_task, acc)
-                        s = acc[0]
-                        if not wet:
-                            wet = s >= 0.5
-                        elif s < 0.5:
-                            level = z - self.dz + self.dz * (s_prev - 0.5) / (s_prev - s)
-                            done = True
-                        s_prev = s
-                if wet and not done:
-                    level = self.z0 + (self.n_z - 1) * self.dz
+                    z = self.z0 + q * self.dz
+                    p[sim.dim - 1] = z
+                    acc = ti.Vector([0.0])
+                    sim.grid.for_each_fluid_near(-1, p, sim.x, sim.radius, self._shepard_task, acc)
+                    acc_w = ti.Vector([0.0])
+                    sim.grid.for_each_near(-1, p, sim.x, sim.radius, self._solid_task, acc_w)
+                    s, w = acc[0], acc_w[0]
+                    if first == 0:
+                        if w >= 0.5:
+                            in_solid = True
+                        elif in_solid:  # leaving a solid: its top is the floor so far
+                            in_solid = False
+                            floor = self._crossing(z, w_prev, w)
+                            gap = False
+                            n_empty = 0
+                        if not in_solid:
+                            n_empty = n_empty + 1 if s + w < 0.5 else 0
+                            if n_empty * self.dz >= sim.radius:
+                                gap = True
+                    if not wet and s >= 0.5:
+                        wet = True
+                        z_up = z if q == 0 else self._crossing(z, s_prev, s)
+                        if first == 0:
+                            first = 1
+                    elif wet and s < 0.5:
+                        wet = False
+                        z_down = self._crossing(z, s_prev, s)
+                        if first == 1:
+                            top_first = z_down
+                            if gap:  # the first stretch does not stand on the floor
+                                length += z_down - z_up
+                            first = 2
+                        else:
+                            length += z_down - z_up
+                    s_prev, w_prev = s, w
+                if wet:  # water up to the line's end
+                    if first == 1:
+                        top_first = top
+                        if gap:
+                            length += top - z_up
+                    else:
+                        length += top - z_up
+                level = 0.0
+                if first > 0:
+                    level = floor + length if gap else top_first + length
                 self.level[k] = level
 
     def levels(self) -> dict:

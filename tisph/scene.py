@@ -107,7 +107,7 @@ TIME = [
 OUTPUT = [
     P("interval", "float", 0.02, "s", "output interval of series.csv and probes.csv", lo=0.0, lo_open=True),
     P("track", "ints", (), doc="fluid particle ids (1-based) written to probes.csv", lo=1),
-    P("gauges", "gauges", (), "m", "level gauges: x (2D) or [x, y] (3D) of vertical lines; level = the free surface, where the fluid's kernel sum falls through 1/2"),
+    P("gauges", "gauges", (), "m", "level gauges: x (2D) or [x, y] (3D) of vertical lines, read as wire probes: the floor below plus the wetted length (water where the fluid's kernel sum is at least 1/2)"),
     P("pressure_probes", "probes", (), "", "wall pressure sensors written to pressure.csv, a list of tables"
       " (keys below)"),
     P("pressure_interval", "float", 0.0, "s", "interval of pressure.csv rows (0: every step)", lo=0.0),
