@@ -66,8 +66,8 @@ class Probes:
         that does not (a jet thrown over the gauge onto a dry bed: an empty stretch, fluid
         plus solid sum below 1/2, of at least the kernel support 2h between the highest solid
         below it and the water; a shorter one is the kernel-scale gap under a thin film, not
-        resolved air) reads the floor's top plus the wetted length, not the jet's elevation. 0 where no water is on
-        the line; a line full of water reads the domain top."""
+        resolved air) reads the floor's top plus the wetted length, not the jet's elevation.
+        0 where no water is on the line; a line full of water reads the domain top."""
         sim = self.sim
         for _ in range(1):
             for k in ti.static(range(len(self.gauges))):
@@ -80,62 +80,56 @@ class Probes:
                 gap = False  # an empty stretch of at least 2h between that solid and the first water
                 wet = False  # the current sample is in water
                 first = 0  # 0: no water yet, 1: in the first wet stretch, 2: past it
-                top_first = 0.0  # the upper end of the first wet stretch
+                top_first, len_first = 0.0, 0.0  # the first wet stretch's upper end and length
                 z_up = 0.0  # the lower end of the current wet stretch
-                length = 0.0  # the wetted length of the stretches above the first one
+                total = 0.0  # the wetted length of the line
                 s_prev = 0.0
                 w_prev = 0.0
                 top = self.z0 + (self.n_z - 1) * self.dz
-                for q in range(self.n_z):
-                    z = self.z0 + q * self.dz
-                    p[sim.dim - 1] = z
-                    acc = ti.Vector([0.0])
-                    sim.grid.for_each_fluid_near(-1, p, sim.x, sim.radius, self._shepard_task, acc)
-                    acc_w = ti.Vector([0.0])
-                    sim.grid.for_each_near(-1, p, sim.x, sim.radius, self._solid_task, acc_w)
-                    s, w = acc[0], acc_w[0]
-                    if first == 0:
-                        if w >= 0.5:
-                            in_solid = True
-                        elif in_solid:  # leaving a solid: its top is the floor so far
-                            in_solid = False
-                            floor = self._crossing(z, w_prev, w)
-                            gap = False
-                            n_empty = 0
-                        if not in_solid:
-                            n_empty = n_empty + 1 if s + w < 0.5 else 0
-                            if n_empty * self.dz >= sim.radius:
-                                gap = True
-                    if not wet and s >= 0.5:
-                        wet = True
-                        z_up = z if q == 0 else self._crossing(z, s_prev, s)
-                        if first == 0:
-                            first = 1
-                    elif wet and s < 0.5:
-                        wet = False
-                        z_down = self._crossing(z, s_prev, s)
-                        if first == 1:
-                            top_first = z_down
-                            if gap:  # the first stretch does not stand on the floor
-                                length += z_down - z_up
-                            first = 2
-                        else:
-                            length += z_down - z_up
-                    s_prev, w_prev = s, w
-                if wet:  # water up to the line's end
-                    if first == 1:
-                        top_first = top
-                        if gap:
-                            length += top - z_up
+                for q in range(self.n_z + 1):  # the extra pass closes a stretch at the line's end
+                    ends, z_down = False, 0.0  # whether a wet stretch ends at this sample, and where
+                    if q == self.n_z:
+                        ends, z_down = wet, top
                     else:
-                        length += top - z_up
+                        z = self.z0 + q * self.dz
+                        p[sim.dim - 1] = z
+                        acc = ti.Vector([0.0])
+                        sim.grid.for_each_fluid_near(-1, p, sim.x, sim.radius, self._shepard_task, acc)
+                        acc_w = ti.Vector([0.0])
+                        sim.grid.for_each_near(-1, p, sim.x, sim.radius, self._solid_task, acc_w)
+                        s, w = acc[0], acc_w[0]
+                        if first == 0:
+                            if w >= 0.5:
+                                in_solid = True
+                            elif in_solid:  # leaving a solid: its top is the floor so far
+                                in_solid = False
+                                floor = self._crossing(z, w_prev, w)
+                                gap = False
+                                n_empty = 0
+                            if not in_solid:
+                                n_empty = n_empty + 1 if s + w < 0.5 else 0
+                                if n_empty * self.dz >= sim.radius:
+                                    gap = True
+                        if not wet and s >= 0.5:
+                            wet = True
+                            z_up = z if q == 0 else self._crossing(z, s_prev, s)
+                            first = ti.max(first, 1)
+                        elif wet and s < 0.5:
+                            ends, z_down = True, self._crossing(z, s_prev, s)
+                        s_prev, w_prev = s, w
+                    if ends:
+                        wet = False
+                        total += z_down - z_up
+                        if first == 1:
+                            top_first, len_first = z_down, z_down - z_up
+                            first = 2
                 level = 0.0
-                if first > 0:
-                    level = floor + length if gap else top_first + length
+                if first > 0:  # (total - len_first is exactly 0 for one stretch: the level as read before)
+                    level = floor + total if gap else top_first + (total - len_first)
                 self.level[k] = level
 
     def levels(self) -> dict:
-        """level_k = the free-surface elevation at gauge k (0 when no water is there)."""
+        """level_k = the water level at gauge k as a wire probe reads it (0 when no water is there)."""
         if not self.gauges:
             return {}
         self.sim.grid.build(self.sim.x)  # the grid of the last step may predate a re-sort
