@@ -5,7 +5,6 @@ t = 0.1 .. 0.4 s. `python docs/front2d.py DX` (docs/physics.md; 2 / 1 / 0.5 cm t
 import sys
 import time
 
-import numpy as np
 import taichi as ti
 
 from tisph.scene import from_dict, load_scene, resolved_dict
