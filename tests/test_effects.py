@@ -514,3 +514,36 @@ def test_wall_force_is_its_law_on_a_face_an_edge_and_away():
     assert np.abs(a - expected).max() <= 1e-4 * np.abs(expected).max(), (a, expected)
     assert np.all(a[2:] == 0.0)
     sim.close()
+
+
+@pytest.mark.parametrize("c0", [20.0, 0.3], ids=["series", "pow"])
+def test_fourtakas_hydrostatic_density_is_eq_9_on_the_device(c0):
+    """rho^H_ji = rho0 ((1 + rho0 g . x_ji / B)^(1/gamma) - 1) (Fourtakas et al. 2019, eq. 9)
+    over the whole range |g . x_ji| <= |g| 2h, against numpy in float64: the binomial series
+    that replaces the pow (c0 = 20: 2-3 terms) and the pow itself where the series would not
+    converge fast (c0 = 0.3: |e| up to 3). Bound: float32 round-off of the result."""
+    import taichi as ti
+
+    effects = dict(HYDRO["effects"]) | {"density_diffusion": {"kind": "fourtakas"}}
+    physics = dict(HYDRO.get("physics", {})) | {"c0": c0}
+    sim = _sim(_scene({"physics": physics}, effects=effects))
+    try:
+        fx = next(e for e in sim.effects if e.family == "density_diffusion")
+        assert (len(fx.series) > 0) == (c0 == 20.0)
+        g = math.sqrt(sum(c * c for c in sim.g))
+        e_max = sim.rho0 * g * sim.radius / sim.B
+        gx = np.linspace(-1.0, 1.0, 201) * g * sim.radius * (1.0 if e_max < 1 else 0.9 / e_max)
+        inp, out = ti.field(ti.f32, len(gx)), ti.field(ti.f32, len(gx))
+        inp.from_numpy(gx.astype(np.float32))
+
+        @ti.kernel
+        def evaluate():
+            for q in range(len(gx)):
+                out[q] = fx._rho_hydrostatic(inp[q])
+
+        evaluate()
+        g32 = gx.astype(np.float32).astype(np.float64)
+        ref = sim.rho0 * ((1.0 + sim.rho0 * g32 / sim.B) ** (1.0 / sim.gamma) - 1.0)
+        np.testing.assert_allclose(out.to_numpy(), ref, rtol=2e-6, atol=2e-6 * np.abs(ref).max())
+    finally:
+        sim.close()

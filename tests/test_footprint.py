@@ -105,6 +105,19 @@ print(json.dumps({"code": code, "growth": rss("VmHWM:") - base, "estimate": fp.t
 """
 
 
+def test_estimated_3d_grid_and_neighbour_lists_are_the_allocated_ones():
+    """3D: the grid's cells sized for the Verlet lists' reach, and the lists' three arrays."""
+    scene = load_scene(str(SCENES / "render_probe_3d.toml"))
+    fp = footprint.estimate(scene)
+    sim = make_sim(scene)
+    try:
+        assert sim.has_list and list(fp.grid.res) == sim.grid.res
+        lists = sum(f.to_numpy().nbytes for f in (sim.pairs.ids, sim.pairs.count, sim.pairs.x_built))
+        assert fp.device["neighbour lists"] == lists > 0
+    finally:
+        sim.close()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_estimate_against_the_measured_resident_growth(tmp_path):
@@ -143,3 +156,14 @@ def test_gpu_memory_from_nvidia_smi(tmp_path, monkeypatch):
     huge = load_scene("gate", ["dx=0.0001"])  # fields 9.5 GB
     with pytest.raises(UsageError, match="need about 16.5 GB; this GPU has 4.29 GB available"):
         footprint.check_fits(huge, footprint.estimate(huge), "cuda")
+
+
+def test_list_entries_beyond_int32_are_refused():
+    """3D at 16 M particles: under 2^31 particles, but their Verlet lists (146 slots each)
+    would need indices beyond int32: refused with the reason, before anything is built."""
+    scene = load_scene("dam_break_box_3d", ["dx=0.0037"])
+    fp = footprint.estimate(scene)
+    assert 2**31 / 146 < fp.n < 2**31
+    with pytest.raises(UsageError, match="neighbour-list slots: more than the 2\\^31 - 1 entries"):
+        footprint.check_indices(scene, fp)
+    footprint.check_indices(load_scene("dam_break_box_3d"), footprint.estimate(load_scene("dam_break_box_3d")))

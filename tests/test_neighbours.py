@@ -175,3 +175,71 @@ def test_grid_and_a_step_on_vulkan_match_the_cpu(tmp_path):
     vk = np.load(out)
     assert int(vk["steps"]) == steps
     assert np.abs(vk["x"] - x_cpu).max() < 1e-4  # round-off apart (the broken grid: metres)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("capacity", [200, 6], ids=["lists", "overflow"])
+def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
+    """NeighbourList over the grid: for a fluid particle every particle within the radius,
+    for a boundary particle the fluid, equal to brute force at every step while the fluid
+    and the moving 'bodies' drift; the lists are rebuilt only once something has moved
+    skin/2 (kept in between: the test checks the kept lists too). capacity 6: every list
+    overflows, and the particles are walked on the grid instead."""
+    from tisph.geometry import ListLayout
+    from tisph.neighbours import NeighbourList
+
+    rng = np.random.default_rng(40 + dim)
+    n, radius, skin = (500 if dim == 2 else 700), 0.11, 0.03
+    nf, moving_from = 300, 450  # fluid, then fixed walls, then moving bodies
+    pts = rng.uniform(0.05, 0.95, size=(n, dim))
+    fb = ti.FieldsBuilder()
+    x = ti.Vector.field(dim, ti.f32)
+    fb.dense(ti.i, n).place(x)
+    grid = NeighbourGrid(fb, n, dim, [0.0] * dim, [1.0] * dim, radius + skin, False, n_fluid=nf, cells_per_radius=2)
+    lists = NeighbourList(fb, grid, radius, ListLayout(skin, capacity, 0), moving_from)
+    maxn = 512
+    nbr = ti.field(ti.i32)
+    cnt = ti.field(ti.i32)
+    fb.dense(ti.ij, (n, maxn)).place(nbr)
+    fb.dense(ti.i, n).place(cnt)
+    tree = fb.finalize()
+
+    @ti.func
+    def task(i, j, xij, r, ret: ti.template()):
+        k = ti.atomic_add(cnt[i], 1)
+        if k < maxn:
+            nbr[i, k] = j
+
+    @ti.kernel
+    def collect():
+        grid.fill(x)
+        lists.refresh(x)
+        for i in range(n):
+            cnt[i] = 0
+        for i in range(n):
+            dummy = 0
+            lists.for_each_neighbour(i, x, radius, task, dummy)
+
+    lists.invalidate()
+    builds = []
+    moves = [0.0, 0.2, 0.2, 0.2, 0.6, 0.2, 1.2]  # displacement per step in units of skin/2
+    moved = 0.0
+    for step, move in enumerate(moves):
+        step_disp = rng.normal(size=(n, dim))
+        step_disp *= move * 0.5 * skin / np.linalg.norm(step_disp, axis=1, keepdims=True)
+        step_disp[nf:moving_from] = 0.0  # the walls stay
+        pts = pts + step_disp
+        x.from_numpy(pts.astype(np.float32))
+        collect()
+        builds.append(int(lists.builds[None]))
+        counts, nb = cnt.to_numpy(), nbr.to_numpy()
+        assert counts.max() < maxn
+        found = {(i, int(j)) for i in range(n) for j in nb[i, : counts[i]]}
+        p32 = pts.astype(np.float32)
+        d = np.linalg.norm(p32[:, None, :] - p32[None, :, :], axis=-1)
+        brute = {(i, j) for i in range(n) for j in range(n) if d[i, j] < radius and (i < nf or j < nf)}
+        assert found == brute, f"step {step}"
+    tree.destroy()
+    # Built at the start (invalidated), kept while the largest displacement since the build
+    # stays below skin/2 (0.2 + 0.2 + 0.2 = 0.6, then 0.6 + 0.6 = 1.2: rebuilt), rebuilt at 1.2.
+    assert builds == [1, 1, 1, 1, 2, 2, 3]

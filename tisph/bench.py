@@ -118,6 +118,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
 # ---------------------------------------------------------------- throughput: `tisph bench`
 PHASES = {  # kernel name -> phase of the step
     "build": "neighbour search",
+    "update": "neighbour search",  # the Verlet lists (tisph.neighbours.NeighbourList)
     "compute_density": "density",
     "compute_wall_pressure": "wall pressure",
     "compute_forces": "forces",

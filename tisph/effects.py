@@ -33,6 +33,7 @@ called in `__init__`. Importing this module does not start Taichi (tisph.device)
 from __future__ import annotations
 
 import difflib
+import math
 
 from . import device
 from .device import ti
@@ -236,8 +237,7 @@ class MolteniColagrossi(Effect):
         if j < sim.nf:  # fluid (particles are stored fluid first)
             drho = sim.rho[j] - sim.rho[i]
             if ti.static(self.hydrostatic):
-                g_xji = -ti.Vector(sim.g, dt=ti.f32).dot(xij)
-                drho -= sim.rho0 * (ti.pow(1.0 + sim.rho0 * g_xji / sim.B, 1.0 / sim.gamma) - 1.0)
+                drho -= self._rho_hydrostatic(-ti.Vector(sim.g, dt=ti.f32).dot(xij))
             psi_gw = -2.0 * drho * xij.dot(gw) / (r * r + 0.01 * sim.h * sim.h)
             out = self.delta * sim.h * sim.c0 * psi_gw * sim.m / sim.rho[j]
         return out
@@ -246,13 +246,47 @@ class MolteniColagrossi(Effect):
 class Fourtakas(MolteniColagrossi):
     """The hydrostatically consistent delta-SPH of Fourtakas et al. (2019), Comput. Fluids
     190, eq. (9): only the dynamic part of the density difference diffuses, rho_j - rho_i
-    minus rho^H_ji = rho0 ((1 + rho0 g . x_ji / B)^(1/gamma) - 1), so still water is not
-    disturbed."""
+    minus rho^H_ji = rho0 ((1 + e)^(1/gamma) - 1), e = rho0 g . x_ji / B, so still water is
+    not disturbed.
+
+    |e| <= rho0 |g| 2h / B (0.004 in the box scene), so rho^H is its binomial series
+    rho0 sum_k C(1/gamma, k) e^k, cut where the next term is below 1e-9 rho0 (f32 resolves
+    6e-8 rho0): two to six multiplications instead of a pow per pair. A scene where |e| can
+    reach 1/2 keeps the pow.
+    """
 
     kind = "fourtakas"
     params = (P("delta", "float", 0.1, "", "delta-SPH coefficient, hydrostatic part removed (Fourtakas et al. 2019)",
                 lo=0.0, hi=1.0),)
     hydrostatic = True
+
+    def __init__(self, sim, delta):
+        super().__init__(sim, delta=delta)
+        g = math.sqrt(sum(c * c for c in sim.g))
+        e_max = sim.rho0 * g * sim.radius / sim.B
+        a = 1.0 / sim.gamma
+        coefs = []  # rho0 C(a, k), k = 1, 2, ...
+        c = 1.0
+        while e_max < 0.5 and len(coefs) < 12:
+            k = len(coefs) + 1
+            c *= (a - (k - 1)) / k
+            if coefs and abs(c) * e_max ** k < 1e-9:
+                break
+            coefs.append(sim.rho0 * c)
+        self.series = tuple(reversed(coefs)) if e_max < 0.5 and len(coefs) < 12 else ()  # highest first
+
+    @device.func
+    def _rho_hydrostatic(self, g_xji):
+        """rho^H_ji of eq. (9) for g . x_ji (its binomial series, Horner's rule, or the pow)."""
+        sim = self.sim
+        out = 0.0
+        if ti.static(len(self.series) > 0):
+            e = sim.rho0 * g_xji / sim.B
+            for c in ti.static(self.series):
+                out = (out + c) * e
+        else:
+            out = sim.rho0 * (ti.pow(1.0 + sim.rho0 * g_xji / sim.B, 1.0 / sim.gamma) - 1.0)
+        return out
 
 
 class InternalEnergy(Effect):
@@ -341,24 +375,32 @@ class TensileCorrection(Effect):
 
     def __init__(self, sim, epsilon, n, epsilon_compression=0.0):
         super().__init__(sim, epsilon=epsilon, n=n, epsilon_compression=epsilon_compression)
-        self.w_dx = float(sim.kernel.W_host(sim.dx))
+        self.inv_w_dx = 1.0 / float(sim.kernel.W_host(sim.dx))
+        # An integral n (4, the default) is n - 1 multiplications, not a pow per pair.
+        self.n_int = int(self.n) if float(self.n).is_integer() else 0
 
     @device.func
     def _stress(self, k):
-        sim = self.sim
-        p = sim.p[k]
-        out = self.epsilon * ti.max(-p, 0.0)
+        """R_k from p_k / rho_k^2 (the momentum equation's own array: no division per pair)."""
+        p_rho2 = self.sim.p_rho2[k]
+        out = self.epsilon * ti.max(-p_rho2, 0.0)
         if ti.static(self.epsilon_compression > 0.0):
-            out += self.epsilon_compression * ti.max(p, 0.0)
-        return out / (sim.rho[k] * sim.rho[k])
+            out += self.epsilon_compression * ti.max(p_rho2, 0.0)
+        return out
 
     @device.func
     def pair_acc(self, i, j, xij, r, gw):
         sim = self.sim
         out = ti.Vector.zero(ti.f32, sim.dim)
         if j < sim.nf:  # fluid (particles are stored fluid first)
-            f = sim.kernel.W(r) / self.w_dx
-            out = -sim.m * (self._stress(i) + self._stress(j)) * ti.pow(f, self.n) * gw
+            f = sim.kernel.W(r) * self.inv_w_dx
+            fn = f
+            if ti.static(self.n_int > 0):
+                for _ in ti.static(range(self.n_int - 1)):
+                    fn *= f
+            else:
+                fn = ti.pow(f, self.n)
+            out = -sim.m * (self._stress(i) + self._stress(j)) * fn * gw
         return out
 
 

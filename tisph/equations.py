@@ -118,7 +118,7 @@ class Equations:
         sim = self.sim
         for i in range(sim.nf):
             acc = ti.Vector.zero(ti.f32, self.force_slots)
-            sim.grid.for_each_neighbour(i, sim.x, sim.radius, self._force_task, acc)
+            sim.pairs.for_each_neighbour(i, sim.x, sim.radius, self._force_task, acc)
             a = ti.Vector.zero(ti.f32, sim.dim)
             for d in ti.static(range(sim.dim)):
                 a[d] = acc[d]

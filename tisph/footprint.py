@@ -1,8 +1,8 @@
 """What a run needs, estimated from the scene before any Taichi field exists.
 
 Memory: the particle fields (tisph.particles.CORE_FIELDS and the effects' declared
-`particle_fields`), the neighbour grid (tisph.geometry.grid_layout, which
-tisph.neighbours allocates), the video renderer's fields (tisph.render.layout), and the
+`particle_fields`), the neighbour grid and the 3D Verlet lists (tisph.geometry.grid_layout,
+list_layout, which tisph.neighbours allocates), the video renderer's fields (tisph.render.layout), and the
 host copies: the initial arrays while a Simulation is built, the restart snapshot being
 taken and the guard's last good state while it runs. Each size is read from the
 declaration the allocating code uses, so the estimate cannot drift from the allocation.
@@ -109,8 +109,9 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
     d = scene.derived
     dim = scene.dim
     n = d.n_fluid + d.n_wall + d.n_body
-    grid = geometry.grid_layout(n, d.domain.min, d.domain.max, d.radius / geometry.CELLS_PER_RADIUS[dim],
-                                d.n_fluid)
+    cell = geometry.grid_reach(dim, scene.dx, d.radius) / geometry.CELLS_PER_RADIUS[dim]
+    grid = geometry.grid_layout(n, d.domain.min, d.domain.max, cell, d.n_fluid)
+    lists = geometry.list_layout(n, dim, scene.dx, d.radius)
     fx = scene_particle_fields(scene)
     fp = Footprint(n=n, n_fluid=d.n_fluid, dim=dim, grid=grid)
     fp.device["particles"] = fields_bytes(n, dim, CORE_FIELDS)
@@ -118,6 +119,8 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
     if fx:
         fp.device["effects"] = fields_bytes(n, dim, fx)
     fp.device["grid"] = grid.bytes
+    if lists is not None:
+        fp.device["neighbour lists"] = lists.bytes
     fp.snapshot_bytes = fields_bytes(n, dim, SNAPSHOT_ARRAYS) + fields_bytes(n, dim, fx)
     ids = 8 * n  # Simulation.ids (int64) stays
     build = INITIAL_PEAK_FACTOR * fields_bytes(n, dim, INITIAL_ARRAYS)
@@ -219,11 +222,16 @@ def check_indices(scene, fp: Footprint) -> None:
         raise UsageError(f"{scene.path}: {fp.n:.4g} particles: more than the 2^31 - 1 that int32 particle indices"
                          f" address (use a coarser dx)")
     g = fp.grid
+    cell = geometry.grid_reach(scene.dim, scene.dx, scene.derived.radius) / geometry.CELLS_PER_RADIUS[scene.dim]
     if g.n_cells > I32_MAX:
         raise UsageError(f"{scene.path}: the neighbour grid would have {' x '.join(str(r) for r in g.res)} ="
-                         f" {g.n_cells:.4g} cells (of edge {scene.derived.radius / geometry.CELLS_PER_RADIUS[scene.dim]:.3g} m over"
+                         f" {g.n_cells:.4g} cells (of edge {cell:.3g} m over"
                          f" the domain), more than the 2^31 - 1"
                          " that int32 cell indices address (shrink domain.min/max or use a coarser dx)")
+    lists = geometry.list_layout(fp.n, scene.dim, scene.dx, scene.derived.radius)
+    if lists is not None and fp.n * lists.capacity > I32_MAX:
+        raise UsageError(f"{scene.path}: {fp.n:.4g} particles x {lists.capacity} neighbour-list slots: more than the"
+                         " 2^31 - 1 entries that int32 list indices address (use a coarser dx)")
 
 
 def check_fits(scene, fp: Footprint, arch: str = "cpu", max_memory_gb: float | None = None) -> str:

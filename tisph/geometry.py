@@ -66,6 +66,36 @@ GRID_SCAN_BLOCK = 256  # cells per block of the neighbour grid's prefix sum (tis
 # Neighbour-grid cells per support radius, by dimension (tisph.neighbours): 2 = cells of edge h,
 # 30 % (2D) and 42 % (3D) fewer candidates than cells of edge 2h; in 1D a row is one range anyway.
 CELLS_PER_RADIUS = {1: 1, 2: 2, 3: 2}
+# Verlet-list skin per support radius, by dimension (tisph.neighbours.NeighbourList); 0: the
+# passes walk the grid. 3D only: measured on the box scene at 2.5 cm (2 threads), the step
+# 212-246 -> 113-119 ms; skins of 0.1-0.2 within noise of each other, 0.25 slower. In 2D
+# (the gate scene, 2d:0.005) 5-13 % faster, within this machine's noise: not taken, so the
+# 2D results stay bit for bit.
+LIST_SKIN = {1: 0.0, 2: 0.0, 3: 0.15}
+LIST_MARGIN = 1.3  # a list holds this many times the particles of a dx lattice within its reach
+
+
+@dataclass(frozen=True)
+class ListLayout:
+    skin: float  # reach = radius + skin
+    capacity: int  # entries per particle
+    bytes: int  # ids (n x capacity), count (n) and the positions at the build (n x dim), 4 B each
+
+
+def list_layout(n: int, dim: int, dx: float, radius: float) -> ListLayout | None:
+    """The Verlet lists of n particles (tisph.neighbours.NeighbourList), or None (LIST_SKIN 0)."""
+    skin = LIST_SKIN[dim] * radius
+    if skin == 0.0:
+        return None
+    reach = radius + skin
+    ball = {1: 2.0 * reach, 2: math.pi * reach ** 2, 3: 4.0 / 3.0 * math.pi * reach ** 3}[dim]
+    capacity = int(math.ceil(LIST_MARGIN * ball / dx ** dim))
+    return ListLayout(skin, capacity, 4 * n * (capacity + 1 + dim))
+
+
+def grid_reach(dim: int, dx: float, radius: float) -> float:
+    """The largest radius the neighbour grid's walk serves: the support, or the lists' reach."""
+    return radius + LIST_SKIN[dim] * radius
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,8 @@ Leimkuhler & Reich 2004), the time step chosen on the device, and the device clo
 One step:
     1. x^{n+1/2} = x^n + dt/2 v^n,  v^{n+1/2} = v^n + dt/2 a^n,
        rho^{n+1/2} = rho^n + dt/2 drho^n; bodies to t + dt/2                 (predict)
-    2. neighbour grid at x^{n+1/2}; density (summation forms); wall pressure (Adami 2012)
+    2. neighbour grid at x^{n+1/2} (3D: Verlet lists rebuilt where stale); density
+       (summation forms); wall pressure (Adami 2012)
     3. a, drho at n+1/2 from the momentum eq. (13)/(14), continuity eq. (10) and effects
     4. v^{n+1} = v^n + dt a^{n+1/2},  x^{n+1} = x^{n+1/2} + dt/2 v^{n+1},
        rho^{n+1} = rho^n + dt drho^{n+1/2}; t += dt; next dt; bodies to t + dt (correct)
@@ -175,6 +176,8 @@ class Integrator:
         sim = self.sim
         self._predict()
         sim.grid.fill(sim.x)
+        if ti.static(sim.has_list):
+            sim.pairs.refresh(sim.x)
         if ti.static(sim.density_form == "summation"):
             sim.equations.density()
         sim.walls.wall_pressure()
@@ -190,6 +193,8 @@ class Integrator:
         else:
             self.predict()
             sim.grid.build(sim.x)
+            if sim.has_list:
+                sim.pairs.update(sim.x)
             if sim.density_form == "summation":
                 sim.equations.compute_density()
             sim.walls.compute_wall_pressure()

@@ -28,7 +28,8 @@ PAIR_BUFFER = 64  # neighbour candidates held per flush of the 3D two-phase loop
 
 @ti.data_oriented
 class NeighbourGrid:
-    """Cell-sorted particle index over the box [lo, hi] for neighbours within `radius`.
+    """Cell-sorted particle index over the box [lo, hi] for neighbours within `radius` (the
+    largest radius that a walk serves).
 
     Particles 0..n_fluid-1 are fluid (stored first). Particles outside the box are counted
     in the nearest edge cell (so nothing reads out of bounds); the solver reports them as
@@ -298,3 +299,134 @@ class NeighbourGrid:
                 or len(moving) != len(self._moving):
             raise ValueError("reorder: the fields differ from those of the first call (compiled for those)")
         self._permute()
+
+
+@ti.data_oriented
+class NeighbourList:
+    """Verlet (1967) neighbour lists over a `NeighbourGrid`: of a fluid particle every
+    particle within radius + skin, of a boundary particle the fluid within radius + skin
+    (Adami's wall sums), found by the grid's walk and kept while no particle has moved
+    skin/2 since: then no pair outside a list can have come within the radius
+    (|x_ij| >= radius + skin - 2 skin/2). A pass then tests a list's candidates,
+    (1 + skin/radius)^dim times the neighbours, instead of the grid's cells,
+    (5/2)^dim (2h)^dim / (4/3 pi (2h)^3) = 3.7 times them in 3D. The same neighbours as
+    the grid's walk, in the order of the last build (the sums agree with the grid's to
+    round-off, not bitwise).
+
+    Rebuilt (one grid walk of radius + skin; the grid's cells are sized for that) when a
+    fluid or body particle has moved skin/2 since the last build, and after `invalidate`
+    (the fluid re-sorted into cell order, a restored state). A particle with more than
+    `capacity` candidates (compressed far beyond the lattice's count) keeps no list and is
+    walked on the grid, so no pair is ever left out.
+    """
+
+    def __init__(self, fb: ti.FieldsBuilder, grid: NeighbourGrid, radius: float, layout, n_moving_from: int):
+        """layout: tisph.geometry.list_layout (skin and capacity, the one declaration of the sizes)."""
+        self.grid = grid
+        self.dim = grid.dim
+        self.nf = grid.nf
+        self.n = grid.n
+        self.moving_from = int(n_moving_from)  # particles >= this one move (the bodies); walls between do not
+        self.radius = float(radius)
+        self.skin = float(layout.skin)
+        self.cap = int(layout.capacity)
+        self.serial_light = grid.serial_light
+        self.ids = ti.field(ti.i32)
+        self.count = ti.field(ti.i32)
+        self.x_built = ti.Vector.field(self.dim, ti.f32)
+        self.moved2 = ti.field(ti.f32)  # the largest squared displacement since the build
+        self.stale = ti.field(ti.i32)  # 1: build at the next refresh
+        self.builds = ti.field(ti.i32)  # builds so far (for tests and profiling)
+        fb.dense(ti.i, self.n * self.cap).place(self.ids)
+        fb.dense(ti.i, self.n).place(self.count, self.x_built)
+        fb.place(self.moved2, self.stale, self.builds)
+
+    def invalidate(self):
+        """The particles' storage order or positions were rewritten: build at the next refresh."""
+        self.stale[None] = 1
+
+    @ti.kernel
+    def update(self, x: ti.template()):
+        """`refresh` as a kernel of its own."""
+        self.refresh(x)
+
+    @ti.func
+    def _add(self, i, j, xij, r, ret: ti.template()):
+        n = ret[0]
+        if n < self.cap:
+            self.ids[i * self.cap + n] = j
+        ret[0] = n + 1
+
+    @ti.func
+    def refresh(self, x: ti.template()):
+        """Build the lists if a particle has moved skin/2 since the last build (or they are
+        stale); the grid must describe x. A kernel's top-level loops."""
+        ti.loop_config(serialize=self.serial_light)
+        for q in range(self.nf + self.n - self.moving_from):
+            i = q if q < self.nf else q - self.nf + self.moving_from
+            d = x[i] - self.x_built[i]
+            ti.atomic_max(self.moved2[None], d.dot(d))
+        for _ in range(1):
+            if self.moved2[None] >= (0.5 * self.skin) ** 2:
+                self.stale[None] = 1
+            self.moved2[None] = 0.0
+            if self.stale[None] == 1:
+                self.builds[None] += 1
+        for i in range(self.n):
+            if self.stale[None] == 1:
+                found = ti.Vector([0])
+                if i < self.nf:
+                    self.grid.for_each_neighbour(i, x, self.radius + self.skin, self._add, found)
+                else:
+                    self.grid.for_each_fluid_near(i, x[i], x, self.radius + self.skin, self._add, found)
+                self.count[i] = found[0]
+                self.x_built[i] = x[i]
+        for _ in range(1):
+            self.stale[None] = 0
+
+    @ti.func
+    def for_each_neighbour(self, i, x: ti.template(), radius: ti.template(), task: ti.template(),
+                           ret: ti.template()):
+        """Call task(i, j, x_ij, r, ret) for every j of i's list with r < radius (radius at
+        most the list's): every particle for fluid i, the fluid for a boundary particle i."""
+        n = self.count[i]
+        if n <= self.cap:
+            if ti.static(self.dim == 3):
+                self._visit_buffered(i, x, radius, task, ret, n)
+            else:
+                xi = x[i]
+                for k in range(i * self.cap, i * self.cap + n):
+                    j = self.ids[k]
+                    xij = xi - x[j]
+                    r2 = xij.dot(xij)
+                    if r2 < radius * radius:
+                        task(i, j, xij, ti.sqrt(r2), ret)
+        elif i < self.nf:
+            self.grid.for_each_neighbour(i, x, radius, task, ret)
+        else:
+            self.grid.for_each_fluid_near(i, x[i], x, radius, task, ret)
+
+    @ti.func
+    def _visit_buffered(self, i, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template(),
+                        n):
+        """The list in the two phases of `NeighbourGrid._visit_buffered` (candidates within
+        the radius to a local buffer by a select, then the task over the buffer)."""
+        xi = x[i]
+        buf = ti.Vector.zero(ti.i32, PAIR_BUFFER)
+        m = 0
+        k = i * self.cap
+        end = k + n
+        while True:
+            while k < end and m < PAIR_BUFFER:
+                j = self.ids[k]
+                xij = xi - x[j]
+                buf[m] = j
+                m += ti.select(xij.dot(xij) < radius * radius, 1, 0)
+                k += 1
+            for q in range(m):
+                j = buf[q]
+                xij = xi - x[j]
+                task(i, j, xij, ti.sqrt(xij.dot(xij)), ret)
+            m = 0
+            if k >= end:
+                break

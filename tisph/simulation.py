@@ -26,7 +26,7 @@ from .geometry import Solids
 from .integrator import BATCH, Integrator
 from .kernel import make_kernel
 from .motion import BodyMotion
-from .neighbours import NeighbourGrid
+from .neighbours import NeighbourGrid, NeighbourList
 from .particles import Kind, Particles, initial_particles
 from .probes import PressureProbes, Probes
 from .schedule import Periodic, run_events
@@ -96,9 +96,14 @@ class Simulation:
             self.bodies = device.compile(BodyMotion)(scene, self.solids, fb, self.body_speed)
             self.laws = self.bodies.laws
             self.body_axis = self.bodies.axis
-            self.grid = NeighbourGrid(fb, self.N, self.dim, self.domain_lo, self.domain_hi, self.radius,
-                                      self.serial_light, serial_count=self.deterministic, n_fluid=self.nf,
+            lists = geometry.list_layout(self.N, self.dim, self.dx, self.radius)
+            self.grid = NeighbourGrid(fb, self.N, self.dim, self.domain_lo, self.domain_hi,
+                                      geometry.grid_reach(self.dim, self.dx, self.radius), self.serial_light,
+                                      serial_count=self.deterministic, n_fluid=self.nf,
                                       cells_per_radius=geometry.CELLS_PER_RADIUS[self.dim])
+            # The passes' pairs: Verlet lists over the grid (3D), or the grid's walk itself.
+            self.has_list = lists is not None
+            self.pairs = NeighbourList(fb, self.grid, self.radius, lists, self.nbody0) if lists else self.grid
             self.effects = effects_mod.build(scene, self)
             self.fx = SimpleNamespace(**{hook: tuple(e for e in self.effects if type(e).overrides(hook))
                                          for hook in effects_mod.DEVICE_HOOKS})
@@ -129,6 +134,7 @@ class Simulation:
                               "kind": init["kind"].astype(np.int32), "body_id": init["body"].astype(np.int32),
                               "pid": (init["id"] - 1).astype(np.int32)})
         self._update_index()
+        self._moved()
         if self.pressure_probes is not None:
             self.pressure_probes.upload()
         self.t = 0.0
@@ -196,6 +202,12 @@ class Simulation:
         moving = [f for name, f in self.particles.fields.items() if name not in ("kind", "body_id")]
         self.grid.reorder(moving, self.particles.scratch)
         self._update_index()
+        self._moved()
+
+    def _moved(self):
+        """The particles' storage order or positions were rewritten from the host."""
+        if self.has_list:
+            self.pairs.invalidate()
 
     def _id_order(self, ids=None) -> np.ndarray:
         """Storage indices in particle-id order (of `ids`, the ids in storage order, if given)."""
@@ -321,6 +333,7 @@ class Simulation:
         arrays.update((n, z[n]) for n in self.particles.effect_fields())
         self.particles.write(arrays)
         self._update_index()
+        self._moved()
         self.equations.refresh_p_rho2()
         self._restore_clock(z)
         self.walls.corrections[None] = int(z["corrections"])

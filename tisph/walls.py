@@ -48,16 +48,21 @@ class Walls:
 
     @ti.func
     def pressure_at(self, i, xw, a_w):
+        """`pressure_from` the fluid near a point x_w (the grid's walk); i labels the caller."""
+        acc = ti.Vector.zero(ti.f32, self.sim.dim + 2)
+        self.sim.grid.for_each_fluid_near(i, xw, self.sim.x, self.sim.radius, self._wall_task, acc)
+        return self.pressure_from(acc, a_w)
+
+    @ti.func
+    def pressure_from(self, acc, a_w):
         """Generalised wall condition, Adami, Hu & Adams 2012, JCP 231, eq. (27), at a point
         x_w of a wall moving with acceleration a_w:
 
         p_w = (sum_f p_f W_wf + (g - a_w) . sum_f rho_f r_wf W_wf) / sum_f W_wf,
 
-        over the fluid particles f within the support; clipped at p_w >= 0 so that walls
-        never pull fluid; 0 where no fluid is near. (i labels the caller.)"""
+        over the fluid particles f within the support (their sums `_wall_task` in acc);
+        clipped at p_w >= 0 so that walls never pull fluid; 0 where no fluid is near."""
         sim = self.sim
-        acc = ti.Vector.zero(ti.f32, sim.dim + 2)
-        sim.grid.for_each_fluid_near(i, xw, sim.x, sim.radius, self._wall_task, acc)
         pw = 0.0
         if acc[1] > 0.0:
             ga = ti.Vector(sim.g, dt=ti.f32) - a_w
@@ -77,7 +82,14 @@ class Walls:
         a_w its body's prescribed acceleration; rho_w from the inverse EOS."""
         sim = self.sim
         for i in range(sim.nf, sim.N):
-            pw = self.pressure_at(i, sim.x[i], sim.bodies.acceleration(i, sim.body_id))
+            a_w = sim.bodies.acceleration(i, sim.body_id)
+            pw = 0.0
+            if ti.static(sim.has_list):  # the boundary particle's list of fluid
+                acc = ti.Vector.zero(ti.f32, sim.dim + 2)
+                sim.pairs.for_each_neighbour(i, sim.x, sim.radius, self._wall_task, acc)
+                pw = self.pressure_from(acc, a_w)
+            else:
+                pw = self.pressure_at(i, sim.x[i], a_w)
             sim.rho[i] = sim.eos.density(pw)
             sim.equations.set_pressure(i, pw)
 
