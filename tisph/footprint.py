@@ -109,7 +109,7 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
     d = scene.derived
     dim = scene.dim
     n = d.n_fluid + d.n_wall + d.n_body
-    cell = geometry.grid_reach(dim, scene.dx, d.radius) / geometry.CELLS_PER_RADIUS[dim]
+    cell = geometry.grid_reach(dim, d.radius) / geometry.CELLS_PER_RADIUS[dim]
     grid = geometry.grid_layout(n, d.domain.min, d.domain.max, cell, d.n_fluid)
     lists = geometry.list_layout(n, dim, scene.dx, d.radius)
     fx = scene_particle_fields(scene)
@@ -222,7 +222,7 @@ def check_indices(scene, fp: Footprint) -> None:
         raise UsageError(f"{scene.path}: {fp.n:.4g} particles: more than the 2^31 - 1 that int32 particle indices"
                          f" address (use a coarser dx)")
     g = fp.grid
-    cell = geometry.grid_reach(scene.dim, scene.dx, scene.derived.radius) / geometry.CELLS_PER_RADIUS[scene.dim]
+    cell = geometry.grid_reach(scene.dim, scene.derived.radius) / geometry.CELLS_PER_RADIUS[scene.dim]
     if g.n_cells > I32_MAX:
         raise UsageError(f"{scene.path}: the neighbour grid would have {' x '.join(str(r) for r in g.res)} ="
                          f" {g.n_cells:.4g} cells (of edge {cell:.3g} m over"

@@ -93,7 +93,7 @@ def list_layout(n: int, dim: int, dx: float, radius: float) -> ListLayout | None
     return ListLayout(skin, capacity, 4 * n * (capacity + 1 + dim))
 
 
-def grid_reach(dim: int, dx: float, radius: float) -> float:
+def grid_reach(dim: int, radius: float) -> float:
     """The largest radius the neighbour grid's walk serves: the support, or the lists' reach."""
     return radius + LIST_SKIN[dim] * radius
 

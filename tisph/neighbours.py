@@ -394,13 +394,7 @@ class NeighbourList:
             if ti.static(self.dim == 3):
                 self._visit_buffered(i, x, radius, task, ret, n)
             else:
-                xi = x[i]
-                for k in range(i * self.cap, i * self.cap + n):
-                    j = self.ids[k]
-                    xij = xi - x[j]
-                    r2 = xij.dot(xij)
-                    if r2 < radius * radius:
-                        task(i, j, xij, ti.sqrt(r2), ret)
+                self.grid._visit_range(i, x[i], x, radius, task, ret, i * self.cap, i * self.cap + n, self.ids)
         elif i < self.nf:
             self.grid.for_each_neighbour(i, x, radius, task, ret)
         else:

@@ -98,7 +98,7 @@ class Simulation:
             self.body_axis = self.bodies.axis
             lists = geometry.list_layout(self.N, self.dim, self.dx, self.radius)
             self.grid = NeighbourGrid(fb, self.N, self.dim, self.domain_lo, self.domain_hi,
-                                      geometry.grid_reach(self.dim, self.dx, self.radius), self.serial_light,
+                                      geometry.grid_reach(self.dim, self.radius), self.serial_light,
                                       serial_count=self.deterministic, n_fluid=self.nf,
                                       cells_per_radius=geometry.CELLS_PER_RADIUS[self.dim])
             # The passes' pairs: Verlet lists over the grid (3D), or the grid's walk itself.
