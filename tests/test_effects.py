@@ -25,6 +25,7 @@ TABLES = {
     "tensile_correction": ({"kind": "monaghan2000"}, 0),
     "xsph": ({"kind": "monaghan1989"}, 1),
     "wall_force": ({"kind": "lennard_jones"}, 0),
+    "fragments": ({"kind": "rest_density"}, 1),
 }
 
 
@@ -547,3 +548,72 @@ def test_fourtakas_hydrostatic_density_is_eq_9_on_the_device(c0):
         np.testing.assert_allclose(out.to_numpy(), ref, rtol=2e-6, atol=2e-6 * np.abs(ref).max())
     finally:
         sim.close()
+
+
+def _fragment(dim, on):
+    """Three particles torn off a sheet (a row of three, dx apart, no walls, no gravity) at
+    the continuity density such a fragment was measured with in the 3D box case, 0.7 rho0."""
+    lo, hi = [0.0] * dim, [0.06] + [0.02] * (dim - 1)
+    scene = {"dim": dim, "dx": 0.02, "end_time": 0.05,
+             "domain": {"min": [-0.5] * dim, "max": [0.5] * dim},
+             "fluid": [{"min": lo, "max": hi, "pressure": "zero"}],
+             "physics": {"c0": 20.0},
+             "effects": {"artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02}},
+             "output": {"interval": 0.05}}
+    if on:
+        scene["effects"]["fragments"] = {"kind": "rest_density"}
+    sim = _sim(from_dict(scene))
+    assert sim.nf == 3
+    rho = np.full(sim.N, 0.7 * sim.rho0, np.float32)
+    p = (sim.B * ((rho / sim.rho0) ** sim.gamma - 1.0)).astype(np.float32)  # Tait, tension kept
+    sim.particles.write({"rho": rho, "p": p})
+    sim.equations.refresh_p_rho2()
+    # Two steps of zero length (as Simulation.warmup's), nothing moves: in the first the force
+    # pass counts the neighbours and the end of the step floors the density (with the
+    # effect), the second stores the rates of that state (the next step starts from them).
+    sim.clock.t_stop[None] = float(sim.clock.t[None])
+    for _ in range(2):
+        sim.integrator.batch_k[None] = 0
+        sim.integrator.step()
+    return sim
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fragment_below_rest_density_carries_no_tension(dim):
+    """Without the effect the fragment's Tait tension (-0.92 B) pulls its particles together:
+    they collide and rebound, up to 6.5 / 6.3 m/s (2D / 3D, c0 = 20 m/s) by t = 5 ms, and
+    oscillate. With it (3 particles: fewer than a quarter of a full support's 20 / 80
+    neighbours) the density is rho0 after the first step, p = 0, and the drop stays at
+    rest exactly (every force of a drop at rest density and at rest vanishes)."""
+    speeds = {}
+    for on in (False, True):
+        sim = _fragment(dim, on)
+        fluid = sim.state()["kind"] == 0
+        assert np.all(sim.state()["rho"][fluid] == np.float32(sim.rho0 if on else 0.7 * sim.rho0))
+        top = 0.0
+        for t in (0.002, 0.005, 0.01, 0.02):
+            sim.advance_to(t)
+            st = sim.state()
+            top = max(top, float(np.linalg.norm(st["v"][fluid], axis=1).max()))
+            if on:
+                assert np.all(st["rho"][fluid] == np.float32(sim.rho0)) and np.all(st["p"][fluid] == 0.0)
+        speeds[on] = top
+        sim.close()
+    assert speeds[True] == 0.0
+    assert speeds[False] > 3.0  # m/s: the tension's collapse
+
+
+def test_fragment_floor_leaves_still_water_bit_for_bit():
+    """In still water every particle, the free surface's included, has more than a quarter of
+    a full support's neighbours: the effect changes nothing there, bit for bit."""
+    out = []
+    for fx in ({}, {"fragments": {"kind": "rest_density"}}):
+        sim = _sim(_scene(effects=dict(HYDRO["effects"]) | fx))
+        sim.advance_to(0.05)
+        out.append(sim.state())
+        if fx:
+            n = sim.particles.read(("fx.fragments.neighbours",))["fx.fragments.neighbours"][:sim.nf]
+            assert n.min() > 0.25 * 20  # the scarcest particle: a top corner by the wall
+        sim.close()
+    for k in ("x", "v", "rho", "p"):
+        assert np.array_equal(out[0][k], out[1][k]), k

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import taichi as ti
 
 from conftest import ROOT, SCENES, make_sim
 from tisph import footprint, load_scene
@@ -55,8 +56,13 @@ def test_an_effect_cannot_allocate_an_undeclared_field(monkeypatch):
     from tisph import effects
 
     monkeypatch.setattr(effects.XSPH, "particle_fields", (("dv", 1),))  # declared with the wrong size
+    runtime = ti.lang.impl.get_runtime()
+    n_matrix = len(runtime.matrix_fields)
     with pytest.raises(TypeError, match="not declared"):
         make_sim(str(SCENES / "hydro_small.toml"), ["effects.xsph.kind=monaghan1989"])
+    # The refused build leaves no vector field for Taichi's next materialisation to check
+    # (a destroyed tree's members could read as different shapes and fail the next test).
+    assert len(runtime.matrix_fields) == n_matrix
 
 
 def test_check_fits_and_the_machine_figures(tmp_path):
@@ -106,13 +112,13 @@ print(json.dumps({"code": code, "growth": rss("VmHWM:") - base, "estimate": fp.t
 
 
 def test_estimated_3d_grid_and_neighbour_lists_are_the_allocated_ones():
-    """3D: the grid's cells sized for the Verlet lists' reach, and the lists' three arrays."""
+    """3D: the grid's cells sized for the Verlet lists' reach, and the lists' four arrays."""
     scene = load_scene(str(SCENES / "render_probe_3d.toml"))
     fp = footprint.estimate(scene)
     sim = make_sim(scene)
     try:
         assert sim.has_list and list(fp.grid.res) == sim.grid.res
-        lists = sum(f.to_numpy().nbytes for f in (sim.pairs.ids, sim.pairs.count, sim.pairs.x_built))
+        lists = sum(f.to_numpy().nbytes for f in (sim.pairs.ids, sim.pairs.count, sim.pairs.row, sim.pairs.x_built))
         assert fp.device["neighbour lists"] == lists > 0
     finally:
         sim.close()

@@ -183,8 +183,11 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
     """NeighbourList over the grid: for a fluid particle every particle within the radius,
     for a boundary particle the fluid, equal to brute force at every step while the fluid
     and the moving 'bodies' drift; the lists are rebuilt only once something has moved
-    skin/2 (kept in between: the test checks the kept lists too). capacity 6: every list
-    overflows, and the particles are walked on the grid instead."""
+    skin/2 (kept in between: the test checks the kept lists too), and kept through two
+    re-sorts of the fluid into cell order (`remap`: the same pairs under the new indices).
+    The grid is filled only with a build or after a re-sort, so capacity 6 (every list
+    overflows, the particles are walked on the grid instead) checks that a grid up to skin/2
+    old still finds every pair."""
     from tisph.geometry import ListLayout
     from tisph.neighbours import NeighbourList
 
@@ -202,7 +205,11 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
     cnt = ti.field(ti.i32)
     fb.dense(ti.ij, (n, maxn)).place(nbr)
     fb.dense(ti.i, n).place(cnt)
+    tmp_v, tmp_i = ti.Vector.field(dim, ti.f32), ti.field(ti.i32)  # the re-sort's scratch
+    fb.dense(ti.i, n).place(tmp_v, tmp_i)
     tree = fb.finalize()
+    moving = [x] + [f for f, _, _ in lists.per_particle]
+    scratch = {id(f): (tmp_v if n_comp else tmp_i) for f, _, n_comp in [(x, 0, dim)] + list(lists.per_particle)}
 
     @ti.func
     def task(i, j, xij, r, ret: ti.template()):
@@ -212,8 +219,7 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
 
     @ti.kernel
     def collect():
-        grid.fill(x)
-        lists.refresh(x)
+        lists.refresh(x)  # fills the grid when it builds or after a re-sort
         for i in range(n):
             cnt[i] = 0
         for i in range(n):
@@ -223,8 +229,15 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
     lists.invalidate()
     builds = []
     moves = [0.0, 0.2, 0.2, 0.2, 0.6, 0.2, 1.2]  # displacement per step in units of skin/2
-    moved = 0.0
+    resorts = 0
     for step, move in enumerate(moves):
+        if step in (2, 5):  # re-sort the fluid into the cell order of the grid's last fill
+            lists.remap()
+            grid.reorder(moving, lambda f: scratch[id(f)])
+            lists.resorted()
+            now = x.to_numpy()
+            resorts += int(not np.array_equal(now, pts.astype(np.float32)))
+            pts = now.astype(np.float64)
         step_disp = rng.normal(size=(n, dim))
         step_disp *= move * 0.5 * skin / np.linalg.norm(step_disp, axis=1, keepdims=True)
         step_disp[nf:moving_from] = 0.0  # the walls stay
@@ -241,5 +254,7 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
         assert found == brute, f"step {step}"
     tree.destroy()
     # Built at the start (invalidated), kept while the largest displacement since the build
-    # stays below skin/2 (0.2 + 0.2 + 0.2 = 0.6, then 0.6 + 0.6 = 1.2: rebuilt), rebuilt at 1.2.
+    # stays below skin/2 (0.2 + 0.2 + 0.2 = 0.6, then 0.6 + 0.6 = 1.2: rebuilt), rebuilt at 1.2;
+    # the re-sorts (which did change the order) rebuilt nothing.
+    assert resorts == 2
     assert builds == [1, 1, 1, 1, 2, 2, 3]

@@ -178,14 +178,26 @@ class ArtificialViscosity(Effect):
         sim = self.sim
         out = ti.Vector.zero(ti.f32, sim.dim)
         vr = (sim.v[i] - sim.v[j]).dot(xij)
-        if ti.static(not self.no_slip):
-            if j >= sim.nf:  # a wall or body particle (stored after the fluid): free slip
-                vr = 0.0
-        if vr < 0.0:
-            mu = sim.h * vr / (r * r + 0.01 * sim.h * sim.h)
-            rho_bar = 0.5 * (sim.rho[i] + sim.rho[j])
-            pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / rho_bar
+        if ti.static(sim.dim == 3):
+            # 3D without a branch: every pair takes the formula, a receding one with mu = 0
+            # (so Pi_ij = 0); with half of the 74 neighbours approaching, the branch
+            # mispredicted every second pair (tisph bench 3d:0.01: force pass -11 %). 1D/2D
+            # keep the branches, so their results stay bit for bit (likewise the kernel and
+            # the fluid-only terms of the density diffusion and the tensile correction).
+            if ti.static(not self.no_slip):
+                vr = ti.select(j >= sim.nf, 0.0, vr)  # a wall or body particle: free slip
+            mu = sim.h * ti.min(vr, 0.0) / (r * r + 0.01 * sim.h * sim.h)
+            pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / (0.5 * (sim.rho[i] + sim.rho[j]))
             out = -sim.m * pi_ij * gw
+        else:
+            if ti.static(not self.no_slip):
+                if j >= sim.nf:  # a wall or body particle (stored after the fluid): free slip
+                    vr = 0.0
+            if vr < 0.0:
+                mu = sim.h * vr / (r * r + 0.01 * sim.h * sim.h)
+                rho_bar = 0.5 * (sim.rho[i] + sim.rho[j])
+                pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / rho_bar
+                out = -sim.m * pi_ij * gw
         return out
 
     @classmethod
@@ -234,7 +246,13 @@ class MolteniColagrossi(Effect):
     def pair_drho(self, i, j, xij, r, gw):
         sim = self.sim
         out = 0.0
-        if j < sim.nf:  # fluid (particles are stored fluid first)
+        if ti.static(sim.dim == 3):  # no branch (see ArtificialViscosity): a select of fluid j
+            drho = sim.rho[j] - sim.rho[i]
+            if ti.static(self.hydrostatic):
+                drho -= self._rho_hydrostatic(-ti.Vector(sim.g, dt=ti.f32).dot(xij))
+            psi_gw = -2.0 * drho * xij.dot(gw) / (r * r + 0.01 * sim.h * sim.h)
+            out = ti.select(j < sim.nf, self.delta * sim.h * sim.c0 * psi_gw * sim.m / sim.rho[j], 0.0)
+        elif j < sim.nf:  # fluid (particles are stored fluid first)
             drho = sim.rho[j] - sim.rho[i]
             if ti.static(self.hydrostatic):
                 drho -= self._rho_hydrostatic(-ti.Vector(sim.g, dt=ti.f32).dot(xij))
@@ -383,7 +401,9 @@ class TensileCorrection(Effect):
     def _stress(self, k):
         """R_k from p_k / rho_k^2 (the momentum equation's own array: no division per pair)."""
         p_rho2 = self.sim.p_rho2[k]
-        out = self.epsilon * ti.max(-p_rho2, 0.0)
+        out = 0.0
+        if ti.static(self.epsilon > 0.0):
+            out += self.epsilon * ti.max(-p_rho2, 0.0)
         if ti.static(self.epsilon_compression > 0.0):
             out += self.epsilon_compression * ti.max(p_rho2, 0.0)
         return out
@@ -391,15 +411,17 @@ class TensileCorrection(Effect):
     @device.func
     def pair_acc(self, i, j, xij, r, gw):
         sim = self.sim
+        f = sim.kernel.W(r) * self.inv_w_dx
+        fn = f
+        if ti.static(self.n_int > 0):
+            for _ in ti.static(range(self.n_int - 1)):
+                fn *= f
+        else:
+            fn = ti.pow(f, self.n)
         out = ti.Vector.zero(ti.f32, sim.dim)
-        if j < sim.nf:  # fluid (particles are stored fluid first)
-            f = sim.kernel.W(r) * self.inv_w_dx
-            fn = f
-            if ti.static(self.n_int > 0):
-                for _ in ti.static(range(self.n_int - 1)):
-                    fn *= f
-            else:
-                fn = ti.pow(f, self.n)
+        if ti.static(sim.dim == 3):  # no branch (see ArtificialViscosity): a select of fluid j
+            out = ti.select(j < sim.nf, -sim.m * (self._stress(i) + self._stress(j)) * fn, 0.0) * gw
+        elif j < sim.nf:  # fluid (particles are stored fluid first)
             out = -sim.m * (self._stress(i) + self._stress(j)) * fn * gw
         return out
 
@@ -434,6 +456,57 @@ class XSPH(Effect):
     @device.func
     def drift_velocity(self, i):
         return self.dv[i]
+
+
+class FragmentDensity(Effect):
+    """Fragments of water smaller than the kernel support are droplets at rest: a particle
+    with fewer than `below` times the neighbours of a full support (fluid and boundary
+    particles within 2h of a dx lattice: 80 in 3D, 20 in 2D at h = 1.3 dx) gets
+    rho_i = max(rho_i, rho0) at the end of the step, so p_i >= 0.
+
+    Why: the continuity density (eq. 10) of a fragment torn off a sheet falls as the sheet
+    stretches (0.63-0.74 rho0 measured in the 3D box case), and the Tait EOS then gives it
+    nearly -B of tension: three such particles pulled together and rebounded at 14 m/s
+    (3x the flow's speed) and stopped a run. Water in a drop carries the surrounding
+    pressure, not tension; the bulk and a free surface (about half a support's neighbours)
+    are untouched. The count comes from the force pass (one add per pair).
+    """
+
+    family, kind = "fragments", "rest_density"
+    params = (P("below", "float", 0.25, "of a full support", "a particle with fewer neighbours than this"
+                " fraction of a full support's count is a fragment (density floored at rho0)",
+                lo=0.0, lo_open=True, hi=0.5),)
+    particle_fields = (("neighbours", 1),)
+    n_extra = 1
+
+    def __init__(self, sim, below):
+        super().__init__(sim, below=below)
+        self.threshold = self.below * full_support_count(sim.dim, sim.dx, sim.radius)
+        self.neighbours = self._particle_field("neighbours")
+
+    @device.func
+    def pair_extra(self, i, j, xij, r, gw):
+        return ti.Vector([1.0])
+
+    @device.func
+    def finish_extra(self, i, sums):
+        self.neighbours[i] = sums[0]
+
+    @device.func
+    def post_correct(self, i, dt):
+        sim = self.sim
+        if self.neighbours[i] < self.threshold and sim.rho[i] < sim.rho0:
+            sim.rho[i] = sim.rho0
+            sim.equations.set_pressure(i, sim.eos.pressure(sim.rho[i]))
+
+
+def full_support_count(dim: int, dx: float, radius: float) -> int:
+    """Points of a dx lattice within `radius` of a lattice point, itself excluded."""
+    k = int(math.floor(radius / dx))
+    ax = range(-k, k + 1)
+    pts = [(a,) for a in ax] if dim == 1 else ([(a, b) for a in ax for b in ax] if dim == 2 else
+                                               [(a, b, c) for a in ax for b in ax for c in ax])
+    return sum(1 for q in pts if 0 < sum(v * v for v in q) * dx * dx < radius * radius)
 
 
 class WallForce(Effect):
@@ -496,6 +569,7 @@ EFFECTS = (
     TensileCorrection,
     XSPH,
     WallForce,
+    FragmentDensity,
 )
 REGISTRY = {(cls.family, cls.kind): cls for cls in EFFECTS}
 

@@ -79,7 +79,7 @@ LIST_MARGIN = 1.3  # a list holds this many times the particles of a dx lattice 
 class ListLayout:
     skin: float  # reach = radius + skin
     capacity: int  # entries per particle
-    bytes: int  # ids (n x capacity), count (n) and the positions at the build (n x dim), 4 B each
+    bytes: int  # ids (n x capacity), count and row (n each), the positions at the build (n x dim), 4 B each
 
 
 def list_layout(n: int, dim: int, dx: float, radius: float) -> ListLayout | None:
@@ -90,7 +90,7 @@ def list_layout(n: int, dim: int, dx: float, radius: float) -> ListLayout | None
     reach = radius + skin
     ball = {1: 2.0 * reach, 2: math.pi * reach ** 2, 3: 4.0 / 3.0 * math.pi * reach ** 3}[dim]
     capacity = int(math.ceil(LIST_MARGIN * ball / dx ** dim))
-    return ListLayout(skin, capacity, 4 * n * (capacity + 1 + dim))
+    return ListLayout(skin, capacity, 4 * n * (capacity + 2 + dim))  # ids, count, row, x_built
 
 
 def grid_reach(dim: int, radius: float) -> float:

@@ -175,9 +175,10 @@ class Integrator:
         machine, a sixth of a step of the gate scene)."""
         sim = self.sim
         self._predict()
-        sim.grid.fill(sim.x)
         if ti.static(sim.has_list):
-            sim.pairs.refresh(sim.x)
+            sim.pairs.refresh(sim.x)  # fills the grid when it builds the lists (or after a re-sort)
+        else:
+            sim.grid.fill(sim.x)
         if ti.static(sim.density_form == "summation"):
             sim.equations.density()
         sim.walls.wall_pressure()
@@ -192,9 +193,10 @@ class Integrator:
             self.fused_step()
         else:
             self.predict()
-            sim.grid.build(sim.x)
             if sim.has_list:
                 sim.pairs.update(sim.x)
+            else:
+                sim.grid.build(sim.x)
             if sim.density_form == "summation":
                 sim.equations.compute_density()
             sim.walls.compute_wall_pressure()

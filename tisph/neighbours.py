@@ -57,6 +57,8 @@ class NeighbourGrid:
             f = ti.field(ti.i32)
             fb.dense(ti.i, length).place(f)
             setattr(self, name, f)
+        self.need_fill = ti.field(ti.i32)  # 1: `fill_if_needed` fills (set by the Verlet lists)
+        fb.place(self.need_fill)
         # A row's starts, counts and ids: all particles (False) or the fluid only (True).
         self._row_arrays = {False: (self.cell_start, self.cell_count, self.sorted_ids),
                             True: (self.fluid_start, self.cell_fluid, self.fluid_ids)}
@@ -87,59 +89,86 @@ class NeighbourGrid:
         """Counting sort of all particles by cell (count, blocked exclusive scan, scatter),
         fluid first within each cell; a kernel's top-level loops (a step launches it inside
         its one kernel, tisph.integrator)."""
+        self._fill(x, False)
+
+    @ti.func
+    def fill_if_needed(self, x: ti.template()):
+        """`fill` where `need_fill` is set (then cleared), else loops that do nothing: the
+        Verlet lists' step (`NeighbourList.refresh`) fills the grid only when it builds lists
+        or after a re-sort, the decision being the device's (nothing read back)."""
+        self._fill(x, True)
+
+    @ti.func
+    def _on(self, gated: ti.template()):
+        on = True
+        if ti.static(gated):
+            on = self.need_fill[None] == 1
+        return on
+
+    @ti.func
+    def _fill(self, x: ti.template(), gated: ti.template()):
         ti.loop_config(serialize=self.serial_light)
         for c in range(self.n_cells):
-            self.cell_count[c] = 0
-            self.cell_fluid[c] = 0
+            if self._on(gated):
+                self.cell_count[c] = 0
+                self.cell_fluid[c] = 0
         ti.loop_config(serialize=self.serial_count)
         for i in range(self.n):
-            c = self.linear(self.cell_coord(x[i]))
-            self.cell_of[i] = c
-            if i < self.nf:
-                self.rank[i] = ti.atomic_add(self.cell_fluid[c], 1)
-            else:
-                self.rank[i] = ti.atomic_add(self.cell_count[c], 1)  # boundary particles, for now
+            if self._on(gated):
+                c = self.linear(self.cell_coord(x[i]))
+                self.cell_of[i] = c
+                if i < self.nf:
+                    self.rank[i] = ti.atomic_add(self.cell_fluid[c], 1)
+                else:
+                    self.rank[i] = ti.atomic_add(self.cell_count[c], 1)  # boundary particles, for now
         ti.loop_config(serialize=self.serial_light)
         for b in range(self.n_blocks):
-            s = 0
-            sf = 0
-            for k in range(SCAN_BLOCK):
-                c = b * SCAN_BLOCK + k
-                if c < self.n_cells:
-                    # Read each cell once into locals: the read-modify-write of cell_count
-                    # followed by a read of it lost the sums on Vulkan (lavapipe; Taichi 1.7).
-                    nf_c = self.cell_fluid[c]
-                    n_c = self.cell_count[c] + nf_c
-                    self.cell_count[c] = n_c
-                    self.cell_start[c] = s
-                    self.fluid_start[c] = sf
-                    s += n_c
-                    sf += nf_c
-            self.block_sum[b] = s
-            self.block_fluid[b] = sf
-        for _ in range(1):
-            s = 0
-            sf = 0
-            for b in range(self.n_blocks):
-                t = self.block_sum[b]
-                tf = self.block_fluid[b]
+            if self._on(gated):
+                s = 0
+                sf = 0
+                for k in range(SCAN_BLOCK):
+                    c = b * SCAN_BLOCK + k
+                    if c < self.n_cells:
+                        # Read each cell once into locals: the read-modify-write of cell_count
+                        # followed by a read of it lost the sums on Vulkan (lavapipe; Taichi 1.7).
+                        nf_c = self.cell_fluid[c]
+                        n_c = self.cell_count[c] + nf_c
+                        self.cell_count[c] = n_c
+                        self.cell_start[c] = s
+                        self.fluid_start[c] = sf
+                        s += n_c
+                        sf += nf_c
                 self.block_sum[b] = s
                 self.block_fluid[b] = sf
-                s += t
-                sf += tf
+        for _ in range(1):
+            if self._on(gated):
+                s = 0
+                sf = 0
+                for b in range(self.n_blocks):
+                    t = self.block_sum[b]
+                    tf = self.block_fluid[b]
+                    self.block_sum[b] = s
+                    self.block_fluid[b] = sf
+                    s += t
+                    sf += tf
         ti.loop_config(serialize=self.serial_light)
         for c in range(self.n_cells):
-            self.cell_start[c] += self.block_sum[c // SCAN_BLOCK]
-            self.fluid_start[c] += self.block_fluid[c // SCAN_BLOCK]
+            if self._on(gated):
+                self.cell_start[c] += self.block_sum[c // SCAN_BLOCK]
+                self.fluid_start[c] += self.block_fluid[c // SCAN_BLOCK]
         ti.loop_config(serialize=self.serial_light)
         for i in range(self.n):
-            c = self.cell_of[i]
-            slot = self.rank[i]
-            if i >= self.nf:
-                slot += self.cell_fluid[c]
-            else:
-                self.fluid_ids[self.fluid_start[c] + slot] = i
-            self.sorted_ids[self.cell_start[c] + slot] = i
+            if self._on(gated):
+                c = self.cell_of[i]
+                slot = self.rank[i]
+                if i >= self.nf:
+                    slot += self.cell_fluid[c]
+                else:
+                    self.fluid_ids[self.fluid_start[c] + slot] = i
+                self.sorted_ids[self.cell_start[c] + slot] = i
+        if ti.static(gated):
+            for _ in range(1):
+                self.need_fill[None] = 0
 
     @ti.func
     def for_each_neighbour(self, i, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template()):
@@ -274,15 +303,20 @@ class NeighbourGrid:
                     break
 
     # ------------------------------------------------------------------ cell order of the fluid
+    @ti.func
+    def dest(self, i):
+        """The place of fluid particle i in the cell order of the last build."""
+        return self.fluid_start[self.cell_of[i]] + self.rank[i]
+
     @ti.kernel
     def _permute(self):
-        """f[dest(i)] = f[i] for the fluid, dest(i) = i's place in cell order (the last
-        build), for every field of `reorder` (one kernel for all: one compile, one launch)."""
+        """f[dest(i)] = f[i] for the fluid, for every field of `reorder` (one kernel for all:
+        one compile, one launch)."""
         for q in ti.static(range(len(self._moving))):
             f, tmp = ti.static(self._moving[q])
             ti.loop_config(serialize=self.serial_light)
             for i in range(self.nf):
-                tmp[self.fluid_start[self.cell_of[i]] + self.rank[i]] = f[i]
+                tmp[self.dest(i)] = f[i]
             ti.loop_config(serialize=self.serial_light)
             for i in range(self.nf):
                 f[i] = tmp[i]
@@ -315,9 +349,16 @@ class NeighbourList:
 
     Rebuilt (one grid walk of radius + skin; the grid's cells are sized for that) when a
     fluid or body particle has moved skin/2 since the last build, and after `invalidate`
-    (the fluid re-sorted into cell order, a restored state). A particle with more than
-    `capacity` candidates (compressed far beyond the lattice's count) keeps no list and is
-    walked on the grid, so no pair is ever left out.
+    (a restored or rewritten state). A particle with more than `capacity` candidates
+    (compressed far beyond the lattice's count) keeps no list and is walked on the grid, so
+    no pair is ever left out.
+
+    The grid is filled only when the lists are built or after a re-sort (`fill_if_needed`):
+    in between it holds positions less than skin/2 old, and a walk of the radius over cells
+    sized for radius + skin still finds every pair (|x_i - x_j,old| < radius + skin/2). A
+    re-sort of the fluid into cell order keeps the lists (`remap`: each list entry j becomes
+    j's new index and a particle's list stays in its row, `row`, which moves with it); it
+    used to rebuild them, 273 ms at 282 000 particles, every 25 steps.
     """
 
     def __init__(self, fb: ti.FieldsBuilder, grid: NeighbourGrid, radius: float, layout, n_moving_from: int):
@@ -333,17 +374,36 @@ class NeighbourList:
         self.serial_light = grid.serial_light
         self.ids = ti.field(ti.i32)
         self.count = ti.field(ti.i32)
+        self.row = ti.field(ti.i32)  # the row of ids holding particle i's list
         self.x_built = ti.Vector.field(self.dim, ti.f32)
         self.moved2 = ti.field(ti.f32)  # the largest squared displacement since the build
         self.stale = ti.field(ti.i32)  # 1: build at the next refresh
         self.builds = ti.field(ti.i32)  # builds so far (for tests and profiling)
         fb.dense(ti.i, self.n * self.cap).place(self.ids)
-        fb.dense(ti.i, self.n).place(self.count, self.x_built)
+        fb.dense(ti.i, self.n).place(self.count, self.row, self.x_built)
+        # Per-particle fields that move with the particle when the fluid is re-sorted.
+        self.per_particle = ((self.count, ti.i32, None), (self.row, ti.i32, None), (self.x_built, ti.f32, self.dim))
         fb.place(self.moved2, self.stale, self.builds)
 
     def invalidate(self):
-        """The particles' storage order or positions were rewritten: build at the next refresh."""
+        """The particles' positions were rewritten: build at the next refresh."""
         self.stale[None] = 1
+
+    @ti.kernel
+    def remap(self):
+        """Before the grid's `reorder`: every fluid entry j of every list becomes dest(j), the
+        index that j will have in the new order (the same pairs, in the same order)."""
+        for i in range(self.n):
+            base = self.row[i] * self.cap
+            for k in range(ti.min(self.count[i], self.cap)):
+                j = self.ids[base + k]
+                if j < self.nf:
+                    self.ids[base + k] = self.grid.dest(j)
+
+    def resorted(self):
+        """After the grid's `reorder`: the grid's arrays hold the old indices; fill it at the
+        next refresh (the lists stay)."""
+        self.grid.need_fill[None] = 1
 
     @ti.kernel
     def update(self, x: ti.template()):
@@ -354,13 +414,13 @@ class NeighbourList:
     def _add(self, i, j, xij, r, ret: ti.template()):
         n = ret[0]
         if n < self.cap:
-            self.ids[i * self.cap + n] = j
+            self.ids[i * self.cap + n] = j  # a build puts every list in its own row (row[i] = i)
         ret[0] = n + 1
 
     @ti.func
     def refresh(self, x: ti.template()):
         """Build the lists if a particle has moved skin/2 since the last build (or they are
-        stale); the grid must describe x. A kernel's top-level loops."""
+        stale), filling the grid first; fill it also after a re-sort. A kernel's top-level loops."""
         ti.loop_config(serialize=self.serial_light)
         for q in range(self.nf + self.n - self.moving_from):
             i = q if q < self.nf else q - self.nf + self.moving_from
@@ -372,6 +432,8 @@ class NeighbourList:
             self.moved2[None] = 0.0
             if self.stale[None] == 1:
                 self.builds[None] += 1
+                self.grid.need_fill[None] = 1
+        self.grid.fill_if_needed(x)
         for i in range(self.n):
             if self.stale[None] == 1:
                 found = ti.Vector([0])
@@ -380,6 +442,7 @@ class NeighbourList:
                 else:
                     self.grid.for_each_fluid_near(i, x[i], x, self.radius + self.skin, self._add, found)
                 self.count[i] = found[0]
+                self.row[i] = i
                 self.x_built[i] = x[i]
         for _ in range(1):
             self.stale[None] = 0
@@ -391,10 +454,11 @@ class NeighbourList:
         most the list's): every particle for fluid i, the fluid for a boundary particle i."""
         n = self.count[i]
         if n <= self.cap:
+            base = self.row[i] * self.cap
             if ti.static(self.dim == 3):
-                self._visit_buffered(i, x, radius, task, ret, n)
+                self._visit_buffered(i, x, radius, task, ret, base, n)
             else:
-                self.grid._visit_range(i, x[i], x, radius, task, ret, i * self.cap, i * self.cap + n, self.ids)
+                self.grid._visit_range(i, x[i], x, radius, task, ret, base, base + n, self.ids)
         elif i < self.nf:
             self.grid.for_each_neighbour(i, x, radius, task, ret)
         else:
@@ -402,13 +466,13 @@ class NeighbourList:
 
     @ti.func
     def _visit_buffered(self, i, x: ti.template(), radius: ti.template(), task: ti.template(), ret: ti.template(),
-                        n):
+                        base, n):
         """The list in the two phases of `NeighbourGrid._visit_buffered` (candidates within
         the radius to a local buffer by a select, then the task over the buffer)."""
         xi = x[i]
         buf = ti.Vector.zero(ti.i32, PAIR_BUFFER)
         m = 0
-        k = i * self.cap
+        k = base
         end = k + n
         while True:
             while k < end and m < PAIR_BUFFER:

@@ -37,13 +37,19 @@ SERIAL_BELOW = 60_000  # on CPU, light per-particle loops run serially below thi
 # (a parallel loop costs ~60 us of thread dispatch on a 2-core VM; see tisph bench)
 
 
-def _discard(fb) -> None:
+def _discard(fb, n_matrix: int) -> None:
     """Finalize and free a FieldsBuilder whose simulation could not be built (Taichi refuses
-    every later field access while an unfinalized builder exists)."""
+    every later field access while an unfinalized builder exists), and forget its vector
+    fields: Taichi checks the member shapes of every vector field made since its last
+    materialisation at the next one, and those of a destroyed tree can read as different
+    (seen as "Members of the following field have different shapes [(0,), (628,)]" in the
+    test after a refused build). n_matrix: how many such fields there were before the build."""
+    rt = ti.lang.impl.get_runtime()
     try:
         fb.finalize().destroy()
     except Exception:  # noqa: BLE001 - nothing placed yet, or already broken: forget it
-        ti.lang.impl.get_runtime().unfinalized_fields_builder.pop(fb, None)
+        rt.unfinalized_fields_builder.pop(fb, None)
+    del rt.matrix_fields[min(n_matrix, len(rt.matrix_fields)):]
 
 
 @ti.data_oriented
@@ -84,6 +90,7 @@ class Simulation:
         # a serial count does that (it is serial anyway for small CPU runs).
         self.deterministic = bool(deterministic) or self.serial_light
 
+        n_matrix = len(ti.lang.impl.get_runtime().matrix_fields)
         fb = self._fb = ti.FieldsBuilder()
         try:
             self._scalars_fb = []
@@ -122,7 +129,7 @@ class Simulation:
             self.particles.finalize()
             self._tree = fb.finalize()
         except BaseException:
-            _discard(fb)  # a failed build must not leave the runtime with an unfinalized builder
+            _discard(fb, n_matrix)  # a failed build must not leave the runtime with an unfinalized builder
             raise
         self._fb = None
         for f, value in self._pending_live:
@@ -200,9 +207,16 @@ class Simulation:
         """Store the fluid in the cell order of the last grid build (locality of the
         neighbour loops); ids, tracked particles and outputs follow (tisph.neighbours)."""
         moving = [f for name, f in self.particles.fields.items() if name not in ("kind", "body_id")]
-        self.grid.reorder(moving, self.particles.scratch)
+        scratch = self.particles.scratch
+        if self.has_list:  # the lists follow the particles (no rebuild)
+            self.pairs.remap()
+            by_field = {id(f): self.particles.scratch_of(dtype, n) for f, dtype, n in self.pairs.per_particle}
+            moving += [f for f, _, _ in self.pairs.per_particle]
+            scratch = lambda f: by_field[id(f)] if id(f) in by_field else self.particles.scratch(f)  # noqa: E731
+        self.grid.reorder(moving, scratch)
         self._update_index()
-        self._moved()
+        if self.has_list:
+            self.pairs.resorted()
 
     def _moved(self):
         """The particles' storage order or positions were rewritten from the host."""
