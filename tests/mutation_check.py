@@ -62,8 +62,10 @@ MUTATIONS = (
                "a_w = ti.Vector.zero(ti.f32, sim.dim)"),),
              (ADAMI,)),
     Mutation("artificial_viscosity_x2", "Monaghan (1992) viscosity: alpha doubled inside the pair term",
-             (("tisph/effects.py", "pi_ij = (-self.alpha_live[None] * sim.c0 * mu",
-               "pi_ij = (-2.0 * self.alpha_live[None] * sim.c0 * mu"),),
+             (("tisph/effects.py", "pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / (0.5",
+               "pi_ij = (-2.0 * self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / (0.5"),  # 3D
+              ("tisph/effects.py", "pi_ij = (-self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / rho_bar",
+               "pi_ij = (-2.0 * self.alpha_live[None] * sim.c0 * mu + self.beta * mu * mu) / rho_bar")),  # 1D/2D
              (AV_SHEAR, RELAX)),
     Mutation("laminar_viscosity_x2", "Morris (1997) viscosity: nu doubled inside the pair term",
              (("tisph/effects.py", "coef = sim.m * self.nu * (rho_i + rho_j)",
