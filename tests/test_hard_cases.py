@@ -78,8 +78,11 @@ CASES = {
     # 5. Stiff EOS c0 = 40 sqrt(g H) (measured: 0.017) and the soft default 10 u_max, which
     #    runs at cfl 0.25, the default and the largest factor allowed (measured: 0.074, 5.7 m/s).
     "stiff_eos": (tank_scene(end=1.0, **{"physics.c0": 40 * math.sqrt(G * 0.6)}), Measured(corrections=0, total_rise=0.014)),
+    #    Its correction count is chaotic: 31 on the machine where it was first measured; over
+    #    six round-off realisations (the fluid jittered by 1e-6 dx) on session 10's machine
+    #    4, 6, 18, 18, 43 and 91 (the unjittered run), total rise 2.2-3.6 %; the largest is kept.
     "soft_eos_cfl_max": (tank_scene(end=1.0, **{"physics.c0": 10 * math.sqrt(2 * G * 0.6), "time.cfl": 0.25}),
-                         Measured(corrections=31, total_rise=0.036)),
+                         Measured(corrections=91, total_rise=0.036)),
     # 6. A fixed dt just below the limit (measured: 0.077, 5.9 m/s). Its total-energy rise is
     #    chaotic in the summation order: 1.7 % with the former neighbour order, 2.8 / 2.7 /
     #    4.9 % with the fluid re-stored in cell order never / every 7 / every 25 steps (the
