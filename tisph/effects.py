@@ -411,19 +411,24 @@ class TensileCorrection(Effect):
     @device.func
     def pair_acc(self, i, j, xij, r, gw):
         sim = self.sim
-        f = sim.kernel.W(r) * self.inv_w_dx
+        out = ti.Vector.zero(ti.f32, sim.dim)
+        if ti.static(sim.dim == 3):  # no branch (see ArtificialViscosity): a select of fluid j
+            out = ti.select(j < sim.nf, -sim.m * (self._stress(i) + self._stress(j)) * self._fn(r), 0.0) * gw
+        elif j < sim.nf:  # fluid (particles are stored fluid first)
+            out = -sim.m * (self._stress(i) + self._stress(j)) * self._fn(r) * gw
+        return out
+
+    @device.func
+    def _fn(self, r):
+        """f_ij^n, f_ij = W(r_ij)/W(dx)."""
+        f = self.sim.kernel.W(r) * self.inv_w_dx
         fn = f
         if ti.static(self.n_int > 0):
             for _ in ti.static(range(self.n_int - 1)):
                 fn *= f
         else:
             fn = ti.pow(f, self.n)
-        out = ti.Vector.zero(ti.f32, sim.dim)
-        if ti.static(sim.dim == 3):  # no branch (see ArtificialViscosity): a select of fluid j
-            out = ti.select(j < sim.nf, -sim.m * (self._stress(i) + self._stress(j)) * fn, 0.0) * gw
-        elif j < sim.nf:  # fluid (particles are stored fluid first)
-            out = -sim.m * (self._stress(i) + self._stress(j)) * fn * gw
-        return out
+        return fn
 
 
 class XSPH(Effect):
