@@ -59,13 +59,27 @@ def u_ref(scene) -> float:
     return max(math.sqrt(2 * g * H), v0)
 
 
-def run_case(scene: dict, until=None):
-    """Run a scene dict; return (sim, rows of diagnostics at every output interval)."""
+JITTER = 1e-6  # of dx: the size of a round-off realisation's change to the fluid's positions
+
+
+def run_case(scene: dict, until=None, realisation: int = 0):
+    """Run a scene dict; return (sim, rows of diagnostics at every output interval).
+    Realisation k > 0 starts from the fluid's positions jittered by JITTER dx (normal,
+    seed k): a change of the size of round-off, which a chaotic flow (splashes, torn-off
+    fragments) turns into a different run; `spread` measures a case over several."""
     import tisph
     from tisph.scene import from_dict
 
     s = from_dict(copy.deepcopy(scene), "<hard case>")
     sim = tisph.Simulation(s)
+    if realisation > 0:
+        z = sim.snapshot_arrays()
+        fluid = z["kind"] == 0
+        x = z["x"].astype(np.float64)
+        x[fluid] += np.random.default_rng(realisation).normal(scale=JITTER * s.dx, size=x[fluid].shape)
+        z["x"] = x.astype(np.float32)
+        sim.restore(z)
+        sim._start()  # the rates at t = 0 from the jittered positions
     rows = []
     sim.run(until=until, on_output=lambda sm: rows.append(sm.diagnostics()))
     return sim, rows
@@ -135,3 +149,37 @@ def summary(rows) -> dict:
         "corrections": rows[-1]["boundary_corrections"],
         "total_energy_range": (min(total) / abs(e0), max(total) / abs(e0)) if total else None,
     }
+
+
+def spread(scene: dict, n: int = 6) -> list[dict]:
+    """`summary` of realisations 0..n-1 of a case (0: the scene as written). The suite's
+    measured values are the largest over six."""
+    out = []
+    for k in range(n):
+        sim, rows = run_case(scene, realisation=k)
+        out.append(summary(rows))
+        sim.close()
+    return out
+
+
+if __name__ == "__main__":
+    # python tests/hard_cases.py CASE [N] [defaults]: re-measure a case of test_hard_cases
+    # (CASES or OTHER_SCENES; with the energy equation on, as the suite runs it) over N
+    # realisations; "defaults": the case with the built-in scenes' physics.
+    import sys
+
+    from tisph import runtime
+
+    import test_hard_cases
+
+    runtime.init("cpu")
+    name, n = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 6
+    case = test_hard_cases.CASES[name][0] if name in test_hard_cases.CASES else test_hard_cases.OTHER_SCENES[name]
+    if "defaults" in sys.argv[3:]:
+        case = with_defaults(case)
+    rows = spread(with_energy(case), n)
+    for k, r in enumerate(rows):
+        print(name, k, "corrections", r["corrections"], "total %.4f..%.4f" % r["total_energy_range"],
+              "mechanical rise %.4f" % (r["energy_rise"] / r["e0"]), "density error %.3f" % r["max_density_error"])
+    print(name, "largest: corrections", max(r["corrections"] for r in rows),
+          "total rise %.4f" % max(r["total_energy_range"][1] for r in rows))

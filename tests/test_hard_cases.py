@@ -10,13 +10,17 @@ take any amount).
 Every case also runs with the energy equation (16) on (it books heat, the trajectory is
 unchanged), and its total energy (mechanical + heat - body work) is held both ways:
 above -0.1 % of the initial mechanical energy (the heat accounts for every loss:
-measured >= -0.005 %) and below twice the measured rise (the time-integration error of
-impacts at cfl 0.25 creates energy: measured 0.01-4.9 % below), at least 0.1 %. The
+measured >= -0.005 %; or twice a measured drop below that) and below twice the measured rise (the time-integration error of
+impacts and of fragments in tension at cfl 0.25 creates energy: measured 0.01-33 % with the
+cases' pinned physics, at most 0.13 % with the default physics), at least 0.1 %. The
 non-penetration guard's count `boundary_corrections` is held below twice the measured
 count + 10 (0 for water at rest). The factor 2 leaves room for the chaotic detail of
-splashes; after a change of the solver's defaults re-measure with the values printed by
-`hard_cases.summary`. Measured values (this machine, CPU) are noted per case. Long cases
-are marked slow.
+splashes. A measured value is the largest over six round-off realisations of the case
+(`hard_cases.run_case(realisation=k)`: the fluid jittered by 1e-6 dx), not one run: a
+splash turns that jitter into another run, and one run's count or energy rise can lie 2-9x
+below another's (gate_abrupt: total rise 4.1-33 %). After a change of the solver re-measure
+with `python tests/hard_cases.py CASE` (it prints the six and their largest). Measured
+values (session 11's machine, CPU) are noted per case. Long cases are marked slow.
 """
 
 import math
@@ -37,17 +41,19 @@ GATE_LAW = {"law": "table", "axis": "y"}
 @dataclass(frozen=True)
 class Measured:
     """What a case gave (this code, CPU): guard corrections at the end, largest total-energy
-    rise over the run / initial mechanical energy."""
+    rise over the run / initial mechanical energy, and its largest drop (as a negative
+    number) where it exceeds the suite's -0.1 %."""
 
     corrections: int
     total_rise: float
+    total_drop: float = 0.0
 
 
 def _bounds(scene, rows, measured=None, max_density_error=0.2, energy=True, energy_frac=0.005):
     guard = Guard(from_dict(scene))
     total = max_corr = None
     if measured is not None:
-        total = (-0.001, max(2.0 * measured.total_rise, 0.001))
+        total = (min(-0.001, 2.0 * measured.total_drop), max(2.0 * measured.total_rise, 0.001))
         max_corr = 2 * measured.corrections + 10
     check_invariants(rows, max_density_error=max_density_error, max_speed=guard.max_speed,
                      energy_slack=energy_frac * abs(rows[0]["mechanical_energy"]) if energy else None,
@@ -55,17 +61,27 @@ def _bounds(scene, rows, measured=None, max_density_error=0.2, energy=True, ener
 
 
 CASES = {
-    # 1. Gate slam: the gate closes in 0.1 s onto water flowing under it
-    #    (measured: density error 0.098, max speed 4.9 m/s, no mechanical energy rise).
+    # 1. Gate slam: the gate closes in 0.1 s onto water flowing under it (measured: density
+    #    error 0.06-0.12, no mechanical energy rise; six realisations: 151-253 corrections,
+    #    total rise 3.0-9.2 %).
     "gate_slam": (tank_scene(gate=GATE_LAW | {"t": [0.0, 0.2, 1.0, 1.1], "value": [0.0, 0.12, 0.12, 0.0]}, end=1.5),
-                  Measured(corrections=235, total_rise=0.041)),
+                  Measured(corrections=253, total_rise=0.092)),
     # 2. Gate started abruptly: velocity step at t = 0, lifted 0.5 m in 0.1 s (5 m/s, faster
-    #    than the water can follow: instantaneous release) (measured: 0.071, 5.4 m/s).
+    #    than the water can follow: instantaneous release) (measured: density error
+    #    0.071-0.13; 18-50 corrections, 67 where first measured, kept; total rise 4.1, 5.4,
+    #    8.4, 10, 17 and 33 %). The large rises come from a torn-off fragment of a few
+    #    particles that this pinned physics
+    #    (tension kept, no artificial stress) leaves at 0.90-0.95 rho0 and -100..-200 kPa: it
+    #    breathes between 0.90 and 1.09 rho0 (period 24 ms, about 100 steps) and gains energy
+    #    at cfl 0.25. From the same state (realisation 3 at t = 0.75 s) the total energy rises
+    #    40 J/m in 0.05 s at cfl 0.25, 2 at 0.125, 0.2 at 0.0625 (docs/stability.md). The
+    #    default physics shows none of it (test_hard_case_with_the_default_physics: 0.03 %).
     "gate_abrupt": (tank_scene(gate={"law": "linear", "axis": "y", "t0": 0.0, "t1": 0.1, "end": 0.5}, end=1.0),
-                    Measured(corrections=67, total_rise=0.035)),
-    # 3. Violent dam break hitting the far wall and overturning (measured: 0.064, 6.5 m/s).
-    "dam_violent": (tank_scene(column=(0.6, 0.8), tank=(1.0, 1.2), end=1.5), Measured(corrections=32, total_rise=0.025)),
-    # 3b. The same in 3D (measured: 0.028, 2.6 m/s).
+                    Measured(corrections=67, total_rise=0.33)),
+    # 3. Violent dam break hitting the far wall and overturning (measured: 0.063-0.078,
+    #    6.5 m/s; 0-51 corrections, total rise 2.0-3.7 %).
+    "dam_violent": (tank_scene(column=(0.6, 0.8), tank=(1.0, 1.2), end=1.5), Measured(corrections=51, total_rise=0.037)),
+    # 3b. The same in 3D (measured: 0.028, 2.6 m/s; 67-70 corrections, total rise 0.17 %).
     "dam_violent_3d": ({"dim": 3, "dx": 0.05, "end_time": 0.8,
                         "fluid": [{"min": [0.0, 0.0, 0.0], "max": [0.3, 0.2, 0.3]}],
                         "wall": [{"kind": "tank", "min": [0.0, 0.0, 0.0], "max": [0.8, 0.2, 0.5]}],
@@ -74,8 +90,9 @@ CASES = {
                                     "artificial_viscosity": {"kind": "monaghan1992", "alpha": 0.02,
                                                              "walls": "no_slip"}},
                         "output": {"interval": 0.05}},
-                       Measured(corrections=67, total_rise=0.0017)),
-    # 5. Stiff EOS c0 = 40 sqrt(g H) (measured: 0.017) and the soft default 10 u_max, which
+                       Measured(corrections=70, total_rise=0.0017)),
+    # 5. Stiff EOS c0 = 40 sqrt(g H) (measured: 0.017; total rise 0.18-0.45 % over six
+    #    realisations, 1.4 % with an earlier code, kept) and the soft default 10 u_max, which
     #    runs at cfl 0.25, the default and the largest factor allowed (measured: 0.074, 5.7 m/s).
     "stiff_eos": (tank_scene(end=1.0, **{"physics.c0": 40 * math.sqrt(G * 0.6)}), Measured(corrections=0, total_rise=0.014)),
     #    Its correction count is chaotic: 31 on the machine where it was first measured; over
@@ -83,19 +100,25 @@ CASES = {
     #    4, 6, 18, 18, 43 and 91 (the unjittered run), total rise 2.2-3.6 %; the largest is kept.
     "soft_eos_cfl_max": (tank_scene(end=1.0, **{"physics.c0": 10 * math.sqrt(2 * G * 0.6), "time.cfl": 0.25}),
                          Measured(corrections=91, total_rise=0.036)),
-    # 6. A fixed dt just below the limit (measured: 0.077, 5.9 m/s). Its total-energy rise is
-    #    chaotic in the summation order: 1.7 % with the former neighbour order, 2.8 / 2.7 /
-    #    4.9 % with the fluid re-stored in cell order never / every 7 / every 25 steps (the
-    #    default); the largest is the measured value (corrections 78 / 8 / 0 / 4).
+    # 6. A fixed dt just below the limit (measured: 0.073-0.11, 5.9 m/s). Its total-energy
+    #    rise is chaotic: 1.6-6.5 % over six realisations (6-48 corrections; 78 with an
+    #    earlier neighbour order, kept).
     "dt_fixed": (tank_scene(end=1.0, **{"time.dt": 0.99 * 0.25 * 1.3 * 0.04 / (11 * math.sqrt(2 * G * 0.6))}),
-                 Measured(corrections=78, total_rise=0.049)),
-    # 7. A scene of four particles (measured: 0.028); fluid touching the gate and the
-    #    corners at t = 0 is in every gate case above; the one-particle column is below.
-    "few_particles": (tank_scene(column=(0.08, 0.08), tank=(0.3, 0.3), end=1.0), Measured(corrections=269, total_rise=0.025)),
-    # 8. Low viscosity (alpha = 0.001) with density diffusion (measured: 0.036, 5.0 m/s).
+                 Measured(corrections=78, total_rise=0.065)),
+    # 7. A scene of four particles (measured: 0.012; 341 corrections and total rise 2.0 % in
+    #    all six realisations; 2.5 % with an earlier code, kept); fluid touching the gate and
+    #    the corners at t = 0 is in every gate case above; the one-particle column is below.
+    "few_particles": (tank_scene(column=(0.08, 0.08), tank=(0.3, 0.3), end=1.0), Measured(corrections=341, total_rise=0.025)),
+    # 8. Low viscosity (alpha = 0.001) with density diffusion (measured: 0.036, 5.0 m/s;
+    #    210-271 corrections, total rise 0.01 % in all six).
     "low_viscosity_diffusion": (tank_scene(alpha=0.001, end=1.0, **{"effects.density_diffusion": {
-        "kind": "molteni_colagrossi", "delta": 0.1}}), Measured(corrections=245, total_rise=0.0001)),
+        "kind": "molteni_colagrossi", "delta": 0.1}}), Measured(corrections=271, total_rise=0.0001)),
 }
+
+
+# Cases of their own tests below (also measured with `python tests/hard_cases.py NAME`).
+OTHER_SCENES = {"single_column": tank_scene(column=(0.04, 0.4), tank=(0.6, 0.6), end=1.0),
+                "low_viscosity": tank_scene(alpha=0.001, end=1.0)}
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -106,16 +129,25 @@ def test_hard_case_keeps_invariants(name):
     sim.close()
 
 
-@pytest.mark.parametrize("name", ["gate_slam", "dam_violent"])
+# The violent cases with the default physics, six realisations each: corrections 32-146 /
+# 0 / 0, total rise 0.07-0.12 % / 0.02-0.03 % / 0.06-0.13 %, mechanical energy never above
+# initial + body work (+0.06 % in dam_violent). The gate slam's total energy also drops, by
+# up to 0.27 % (three of six; the time-integration error of its impacts, of either sign).
+DEFAULT_MEASURED = {"gate_slam": Measured(corrections=146, total_rise=0.0012, total_drop=-0.0027),
+                    "gate_abrupt": Measured(corrections=0, total_rise=0.0003),
+                    "dam_violent": Measured(corrections=0, total_rise=0.0013)}
+
+
+@pytest.mark.parametrize("name", list(DEFAULT_MEASURED))
 def test_hard_case_with_the_default_physics(name):
     """The violent cases with the physics every built-in scene carries (free-slip artificial
-    viscosity, Fourtakas diffusion, artificial stress for p > 0; `with_defaults`), held to
-    the suite's stated bounds alone (finite, none lost or inside a solid, density error
-    <= 0.2, speed <= the guard's bound, mechanical energy <= initial + body work + 0.5 %)."""
+    viscosity, Fourtakas diffusion, artificial stress; `with_defaults`), held to the suite's
+    bounds with its own measured values: the total energy balance to 0.1-0.26 % where the
+    pinned physics above creates up to 33 % (gate_abrupt's torn-off fragment in tension)."""
     scene, _ = CASES[name]
     scene = with_defaults(scene)
-    sim, rows = run_case(scene)
-    _bounds(scene, rows)
+    sim, rows = run_case(with_energy(scene))
+    _bounds(scene, rows, DEFAULT_MEASURED[name])
     sim.close()
 
 
@@ -175,30 +207,31 @@ def test_guard_puts_centres_back():
 def test_single_column_one_particle_wide():
     """A column one particle wide (10 particles) against the left wall collapses (the
     suite's pinned physics, no-slip wall term). Most of each kernel support is empty, and
-    the collapse gains 0.7 % mechanical energy in its first 0.1 s (measured, no guard
-    corrections; total energy rise 1.4 %): the bound stated for this degenerate case is
-    1 %, not the suite's 0.5 %. (With free-slip walls alone it was measured to gain 1.7 % by
+    the collapse gains 0.7 % mechanical energy in its first 0.1 s (measured, 0-2 guard
+    corrections; total energy rise 1.4-4.5 % over six realisations): the bound stated for
+    this degenerate case is 1 %, not the suite's 0.5 %. (With free-slip walls alone it was measured to gain 1.7 % by
     0.1 s and 6.1 % over 1 s: the energy the truncated kernel and the extrapolated wall
     pressure create is then not damped against the wall; a known limit of this case.)"""
-    scene = tank_scene(column=(0.04, 0.4), tank=(0.6, 0.6), end=1.0)
+    scene = OTHER_SCENES["single_column"]
     sim, rows = run_case(with_energy(scene))
-    _bounds(scene, rows, Measured(corrections=0, total_rise=0.014), energy_frac=0.01)
+    _bounds(scene, rows, Measured(corrections=2, total_rise=0.045), energy_frac=0.01)
     sim.close()
 
 
 def test_low_viscosity_without_diffusion_gains_energy():
     """alpha = 0.001 without density diffusion: no blow-up, nothing lost (measured: density
-    error 0.12, max speed 6.9 m/s). Its mechanical energy is not bounded by the initial
-    value: pressure noise gains 10.3 % of it over 1 s (measured; docs/stability.md), the
-    known weakness that density diffusion removes (case low_viscosity_diffusion above).
-    Held: the gain lies in 3..20 % (a change that removes or worsens it should update
-    the docs), total energy rise measured 7.8 %."""
-    scene = tank_scene(alpha=0.001, end=1.0)
+    error 0.12-0.16, max speed 6.4-7.3 m/s). Its mechanical energy is not bounded by the
+    initial value: pressure noise gains 4.4-21 % of it over 1 s (six realisations;
+    docs/stability.md), the known weakness that density diffusion removes (case
+    low_viscosity_diffusion above). Held: the gain lies between half the smallest and twice
+    the largest, 2..40 % (a change that removes or worsens it should update the docs); total
+    energy rise 5.5-8.8 % (91-198 corrections)."""
+    scene = OTHER_SCENES["low_viscosity"]
     sim, rows = run_case(with_energy(scene))
-    _bounds(scene, rows, Measured(corrections=159, total_rise=0.078), energy=False)
+    _bounds(scene, rows, Measured(corrections=198, total_rise=0.088), energy=False)
     e0 = rows[0]["mechanical_energy"]
     gain = max(d["mechanical_energy"] for d in rows) / e0 - 1.0
-    assert 0.03 < gain < 0.2, gain
+    assert 0.02 < gain < 0.4, gain
     sim.close()
 
 
