@@ -4,6 +4,7 @@ References are analytic (Couette series, the XSPH formula evaluated in numpy) or
 physical contrast with the same scene without the effect; never tisph's own output.
 """
 
+import functools
 import math
 import tomllib
 
@@ -50,24 +51,35 @@ def test_every_family_is_tested():
     assert set(TABLES) | {"gravity", "artificial_viscosity"} == set(EFFECTS)
 
 
+@functools.cache
+def _without_effects() -> dict:
+    """The scene every family is compared against (HYDRO's effects alone), built and run
+    once for all of them: its effects, hooks, particle fields and the kernels a short run
+    launches. (Each build compiles the step: 7-9 s of the suite per family saved.)"""
+    off = _sim(_scene(effects=dict(HYDRO["effects"])))
+    out = {"families": [e.family for e in off.effects], "fields": set(off.particles.fields),
+           "hooks": {hook: [e.family for e in effects] for hook, effects in vars(off.fx).items()}}
+    off.warmup()
+    out["launched"] = launched_kernels(lambda: (off.advance_to(0.002), off.diagnostics()))
+    off.close()
+    return out
+
+
 @pytest.mark.parametrize("family", sorted(TABLES))
 def test_absent_effect_builds_allocates_and_launches_nothing(family):
     table, n_fields = TABLES[family]
-    base_fx = dict(HYDRO["effects"])
-    off = _sim(_scene(effects=base_fx))
-    on = _sim(_scene(effects=base_fx | {family: table}))
-    assert family not in [e.family for e in off.effects]
+    off = _without_effects()
+    on = _sim(_scene(effects=dict(HYDRO["effects"]) | {family: table}))
+    assert family not in off["families"]
     assert family in [e.family for e in _hooks(on)]
-    extra = [n for n in on.particles.fields if n not in off.particles.fields]
+    extra = [n for n in on.particles.fields if n not in off["fields"]]
     assert len(extra) == n_fields and all(n.startswith(f"fx.{family}.") for n in extra)
     # Fields are allocated for the particles only when the effect is on.
     for n in extra:
         assert on.particles.fields[n].shape == (on.N,)
-    launched = {}
-    for label, sim in (("off", off), ("on", on)):
-        sim.warmup()
-        launched[label] = launched_kernels(lambda: (sim.advance_to(0.002), sim.diagnostics()))
-        sim.close()
+    on.warmup()
+    launched = {"off": off["launched"], "on": launched_kernels(lambda: (on.advance_to(0.002), on.diagnostics()))}
+    on.close()
     own = {k for k in launched["on"] - launched["off"]}
     # Only the energy has a kernel of its own (its diagnostic sum): pairwise terms are
     # unrolled inside the force pass, whose name is the same on and off, so the kernel
@@ -79,7 +91,7 @@ def test_absent_effect_builds_allocates_and_launches_nothing(family):
     cls = type(next(e for e in on.effects if e.family == family))
     for hook, effects in vars(on.fx).items():
         assert (family in [e.family for e in effects]) == cls.overrides(hook), hook
-    assert not any(e.family == family for effects in vars(off.fx).values() for e in effects)
+    assert not any(family in families for families in off["hooks"].values())
 
 
 def test_scene_without_bodies_compiles_no_body_loop(monkeypatch):
