@@ -208,8 +208,8 @@ def test_verlet_lists_equal_brute_force_while_particles_move(dim, capacity):
     tmp_v, tmp_i = ti.Vector.field(dim, ti.f32), ti.field(ti.i32)  # the re-sort's scratch
     fb.dense(ti.i, n).place(tmp_v, tmp_i)
     tree = fb.finalize()
-    moving = [x] + [f for f, _, _ in lists.per_particle]
-    scratch = {id(f): (tmp_v if n_comp else tmp_i) for f, _, n_comp in [(x, 0, dim)] + list(lists.per_particle)}
+    moving = [x, *lists.per_particle]
+    scratch = {id(f): (tmp_v if f.dtype == ti.f32 else tmp_i) for f in moving}
 
     @ti.func
     def task(i, j, xij, r, ret: ti.template()):

@@ -382,7 +382,7 @@ class NeighbourList:
         fb.dense(ti.i, self.n * self.cap).place(self.ids)
         fb.dense(ti.i, self.n).place(self.count, self.row, self.x_built)
         # Per-particle fields that move with the particle when the fluid is re-sorted.
-        self.per_particle = ((self.count, ti.i32, None), (self.row, ti.i32, None), (self.x_built, ti.f32, self.dim))
+        self.per_particle = (self.count, self.row, self.x_built)
         fb.place(self.moved2, self.stale, self.builds)
 
     def invalidate(self):

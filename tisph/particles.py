@@ -244,14 +244,7 @@ class Particles:
         self._io_kernels[names] = (ti.kernel(get), ti.kernel(put), layout, width)
         return self._io_kernels[names]
 
-    def scratch_of(self, dtype, n=None):
-        """The scratch field of that type (n components, or None: scalar), for a per-particle
-        field held elsewhere (the neighbour lists' count, row and positions)."""
-        return self._scratch[(dtype, n)]
-
     def scratch(self, f):
-        """The scratch field of f's kind."""
-        for name, g in self.fields.items():
-            if g is f:
-                return self._scratch[self._specs[name]]
-        raise KeyError(f)
+        """The scratch field of f's kind (type and components): for a particle field, or a
+        per-particle field held elsewhere (the neighbour lists' count, row and positions)."""
+        return self._scratch[(f.dtype, getattr(f, "n", None))]

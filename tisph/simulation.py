@@ -207,13 +207,10 @@ class Simulation:
         """Store the fluid in the cell order of the last grid build (locality of the
         neighbour loops); ids, tracked particles and outputs follow (tisph.neighbours)."""
         moving = [f for name, f in self.particles.fields.items() if name not in ("kind", "body_id")]
-        scratch = self.particles.scratch
         if self.has_list:  # the lists follow the particles (no rebuild)
             self.pairs.remap()
-            by_field = {id(f): self.particles.scratch_of(dtype, n) for f, dtype, n in self.pairs.per_particle}
-            moving += [f for f, _, _ in self.pairs.per_particle]
-            scratch = lambda f: by_field[id(f)] if id(f) in by_field else self.particles.scratch(f)  # noqa: E731
-        self.grid.reorder(moving, scratch)
+            moving += list(self.pairs.per_particle)
+        self.grid.reorder(moving, self.particles.scratch)
         self._update_index()
         if self.has_list:
             self.pairs.resorted()
