@@ -143,10 +143,38 @@ def test_e_and_d_put_the_emitter_and_the_drain_under_the_pointer(sandbox):
     x, y = pic.world_to_pixel([[0.4, 0.7]])[0]
     layer.handle(act.Pointer("move", x, y, None, 0.0))
     acts = layer.handle(act.Key("e"))
-    assert [a.name for a in acts] == ["emitter.x", "emitter.y"]
-    assert [a.value for a in acts] == pytest.approx([0.4, 0.7])
-    assert [a.name for a in layer.handle(act.Key("d"))] == ["drain.x", "drain.y"]
-    _apply(sandbox, acts)  # a scene without an emitter ignores them
+    assert [a.name for a in acts] == ["emitter.x", "emitter.y", "emitter.mode"]
+    assert [a.value for a in acts] == pytest.approx([0.4, 0.7, 1.0])
+    assert [a.name for a in layer.handle(act.Key("d"))] == ["drain.x", "drain.y", "drain.mode"]
+
+
+def test_the_emitter_adds_water_under_the_pointer_and_the_drain_removes_what_reaches_it(sandbox):
+    sb = sandbox
+    _fresh(sb, law_speed=0.0)
+    layer, pic = _layer(sb)
+    d0 = sb.sim.diagnostics()
+    assert d0["fluid_count"] == sb.sim.n_fluid and d0["reserve"] >= sb.sim.n_fluid // 2  # the window's reserve
+    x, y = pic.world_to_pixel([[1.5, 0.8]])[0]  # over the dry right basin
+    layer.handle(act.Pointer("move", x, y, None, 0.0))
+    _apply(sb, layer.handle(act.Key("e")) + [act.SetLive("emitter.rate", 400.0)])
+    sb.advance(0.3)
+    d1 = sb.sim.diagnostics()
+    born = d1["fluid_count"] - d0["fluid_count"]
+    assert born > 0 and d1["emitted_mass"] == pytest.approx(born * sb.sim.constants.m, rel=1e-5)
+    st = sb.sim.state()
+    new = (st["kind"] == 0) & (st["x"][:, 0] > 1.2)  # the right basin had no water
+    assert new.sum() == born and np.all(np.abs(st["x"][new, 0] - 1.5) < 0.3)
+    # The drain over the same place takes the new water back, and only that
+    sb.set_live("emitter.mode", 0.0)
+    _apply(sb, layer.handle(act.Key("d")) + [act.SetLive("drain.radius", 0.35)])  # (the gate is at x = 1.0-1.06)
+    sb.advance(0.6)
+    d2 = sb.sim.diagnostics()
+    st = sb.sim.state()
+    assert d2["drained_mass"] > 0 and d2["fluid_count"] == d1["fluid_count"] - round(d2["drained_mass"] / sb.sim.constants.m)
+    fl = st["kind"] == 0
+    assert np.all(np.hypot(st["x"][fl, 0] - 1.5, st["x"][fl, 1] - 0.8) >= 0.35)  # none inside the drain's disc
+    assert d2["fluid_count"] >= sb.sim.n_fluid - 5  # the left basin's water stayed (the gate is shut)
+    sb.set_live("drain.mode", 0.0)
 
 
 def test_presses_on_the_panel_are_the_panels(sandbox):
@@ -241,7 +269,7 @@ def test_a_rebuild_keeps_the_live_parameters_and_going_back_reuses_the_build(san
     sb.set_live("brush.radius", 0.2)
     first = sb.sim
     assert sb.rebuild(dx=0.04)
-    assert sb.sim.nf == 625 and sb.t == 0.0
+    assert sb.sim.n_fluid == 625 and sb.t == 0.0
     assert sb.sim.get_live("artificial_viscosity.alpha") == pytest.approx(0.05)
     assert sb.sim.get_live("brush.radius") == pytest.approx(0.2)
     assert sb.rebuild(dx=0.05)
@@ -305,7 +333,7 @@ class _View:
         return "dx fluid here error"
 
 
-def test_the_panel_offers_resolutions_sound_speeds_and_lights_up_pouring_when_the_scene_has_it(sandbox, monkeypatch):
+def test_the_panel_offers_resolutions_sound_speeds_pouring_and_draining(sandbox):
     from tisph.window import panel
 
     view = _View(sandbox)
@@ -315,21 +343,15 @@ def test_the_panel_offers_resolutions_sound_speeds_and_lights_up_pouring_when_th
     assert [a.c0 for a in rebuilds if a.c0] == [5.0, 7.0, 10.0, 14.0, 20.0]
     current = [r[1] for r in rows if r[0] == "button" and r[1].startswith(">")]
     assert len(current) == 2 and "5 cm" in current[0] and "?" in current[0]  # not measured here yet
-    assert not any("pour" in r[1] for r in rows)
     labels = [r[1] for r in rows]
     assert "brush radius m" in labels and "time factor" in labels
     assert any(ln.startswith("t = ") and ("slow motion" in ln or "real time" in ln) for ln in panel.hud_lines(view))
-    live = {"emitter.mode": 0.0, "emitter.rate": 500.0, "drain.mode": 1.0, "drain.radius": 0.1}
-    names = sandbox.sim.live_parameters()
-    get = sandbox.sim.get_live
-    monkeypatch.setattr(sandbox.sim, "live_parameters", lambda: names + sorted(live))
-    monkeypatch.setattr(sandbox.sim, "get_live", lambda k: live[k] if k in live else get(k))
-    view.diag = dict(view.diag, fluid_count=380, reserve=20)
-    rows = panel.panel_rows(view)
     pour = next(r for r in rows if r[0] == "checkbox" and r[1].startswith("pour"))
     assert pour[3](True) == act.SetLive("emitter.mode", 1.0)
     assert any(r[1].startswith("drain") for r in rows)
-    assert any("380 fluid (reserve 20)" in ln for ln in panel.hud_lines(view))
+    d = sandbox.sim.diagnostics()
+    view.diag = d
+    assert any(f"{d['fluid_count']} fluid (reserve {d['reserve']})" in ln for ln in panel.hud_lines(view))
 
 
 # ------------------------------------------------------------------ accuracy, rates, pacing

@@ -113,7 +113,7 @@ def test_builtin_scenes_valid_and_described():
         assert required in names
     for name, desc in builtin_scenes():
         s = load_scene(name)
-        assert desc and s.derived.n_fluid > 0
+        assert desc and s.derived.n_fluid + s.derived.n_reserve > 0  # water, or a source of it
         text = (SCENES_DIR / f"{name}.toml").read_text()
         assert text.startswith("#"), f"{name}.toml must open with a comment"
 
@@ -244,6 +244,8 @@ def _every_part_scene():
         "wall": [{"kind": "tank", "min": [0.0, 0.0], "max": [1.5, 0.8]}],
         "body": [{"name": "plate", "min": [1.0, 0.0], "max": [1.06, 0.8],
                   "motion": {"law": "sine", "axis": "y", "amplitude": 0.01, "period": 1.0}}],
+        "source": [{"at": [0.7, 0.6], "radius": 0.04, "rate": 0.01, "t1": 0.5}],
+        "sink": [{"min": [1.2, 0.0], "max": [1.5, 0.05]}],
         "effects": {"gravity": {"kind": "uniform", "g": [0.0, -9.81]}},
         "output": {"pressure_probes": [{"at": [0.2, 0.0]}]}})
 

@@ -296,7 +296,8 @@ def _check_layout_on_screen(png, scene, lay, pic):
 
 def test_the_window_driven_by_the_mouse_brush_gate_recording_and_layout(tmp_path, big_xvfb):
     """A scripted session in a real window: a left drag through the still water (the brush
-    pushes it), a drag of the gate upwards (it rises and holds), `v` twice (a recording),
+    pushes it), a drag of the gate upwards (it rises and holds), `e` over the dry basin (the
+    emitter pours there), `v` twice (a recording),
     `s` (a screenshot: the layout rule on screen), `q`."""
     size = (1280, 720)
     scene, lay, pic = _window_geometry(size)
@@ -321,6 +322,11 @@ def test_the_window_driven_by_the_mouse_brush_gate_recording_and_layout(tmp_path
             time.sleep(0.1)
         time.sleep(1.5)
         _xdo(big_xvfb, "mouseup", 1)
+        ex, ey = pic.world_to_pixel([[1.8, 0.8]])[0]  # over the dry right basin: `e` pours there
+        _xdo(big_xvfb, "mousemove", "--window", wid, int(ex), int(ey))
+        time.sleep(0.3)
+        _xdo(big_xvfb, "key", "e")
+        time.sleep(2.0)
         _xdo(big_xvfb, "key", "v")
         time.sleep(2.0)
         _xdo(big_xvfb, "key", "v")
@@ -342,6 +348,7 @@ def test_the_window_driven_by_the_mouse_brush_gate_recording_and_layout(tmp_path
     gate = state["bodies"][0]
     assert gate["mode"] == 1 and gate["at"] > 0.03, state  # raised by the drag (its law keeps it shut), held
     assert state["max_speed_seen"] > 0.5, state  # the brush moved the still water
+    assert state["fluid_count"] > 400 and state["emitted_mass"] > 0, state  # `e` poured water
     summary = [ln for ln in out.splitlines() if ln.startswith("tisph: view gate_window:") and "frames in" in ln]
     assert len(summary) == 1 and "frames/s" in summary[0] and "simulated s per wall s" in summary[0]
     assert "dx 0.05 m" in summary[0] and "400 fluid particles" in summary[0]

@@ -106,6 +106,9 @@ def cmd_check(args) -> int:
     for k, n in enumerate(d.n_fluid_blocks):
         print(f"  fluid[{k}]: {n} particles")
     print(f"  fluid {d.n_fluid}, wall {d.n_wall}, moving body {d.n_body} particles")
+    if d.n_reserve:
+        print(f"  reserve {d.n_reserve} fluid slots (sources {len(s.sources)}, sinks {len(s.sinks)}"
+              + (", the pointer's emitter and drain" if s.reserve else "") + ")")
     print(f"  h = {d.h:.5g} m (h_factor {s.physics.h_factor:g}), support 2h = {d.radius:.5g} m")
     print(f"  particle mass {d.mass:.5g} kg{' per metre depth' if s.dim == 2 else ''}")
     print(f"  c0 = {d.c0:.5g} m/s ({'given' if s.physics.c0 else 'auto: 10 x u_max'}), u_max = {d.u_max:.4g} m/s,"

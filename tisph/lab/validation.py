@@ -486,7 +486,7 @@ class GateMeter:
     def result(self) -> dict:
         s, d = self.sim.scene, self.last
         f = s.fluids[0]
-        moved = d[f"{self.side}_right"] / self.sim.nf
+        moved = d[f"{self.side}_right"] / self.sim.n_fluid
         ref = sluice_transfer(self.sim.bodies.laws[0], f.max[-1] - f.min[-1], s.bodies[0].min[0] - f.min[0], _g(s),
                               self.sim.t)
         out = {"level_left": d.get("level_0", math.nan), "level_right": d.get("level_1", math.nan),

@@ -172,9 +172,12 @@ class GGUIRenderer(DeviceView):
             self.colours[i] = self._colour(i, field, lo, hi)
             if ti.static(self.dim == 3):
                 self.centres[i] = self.f.x[i]
+                if not self.f.active(i):  # beyond the far plane: a reserve slot is not water
+                    self.centres[i] = ti.Vector([1e6, 1e6, 1e6])
             else:
                 c = self._project(self.f.x[i])
-                inside = self.pic[0] <= c[0] and c[0] < self.pic[2] and self.pic[1] <= c[1] and c[1] < self.pic[3]
+                inside = (self.pic[0] <= c[0] and c[0] < self.pic[2] and self.pic[1] <= c[1] and c[1] < self.pic[3]
+                          and self.f.active(i))  # a reserve slot (tisph.sph.pour) is not water
                 self.centres[i] = ti.Vector([c[0] / self.W, 1.0 - c[1] / self.H]) if inside else ti.Vector([-1.0, -1.0])
         if ti.static(self.dim == 2):
             for _ in range(1):

@@ -200,6 +200,8 @@ class KernelRenderer(DeviceView):
         r = ti.static(self.radius_px)
         R = ti.static(int(math.ceil(self.radius_px)))
         for i in range(self.nf):
+            if not self.f.active(i):  # a reserve slot (tisph.sph.pour) is not water
+                continue
             c = self._project(self.f.x[i])
             col = ti.Vector([0.0, 0.0, 0.0])
             if second:

@@ -111,17 +111,18 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
 
     d = scene.derived
     dim = scene.dim
-    n = d.n_fluid + d.n_wall + d.n_body
-    grid = geometry.solver_grid(dim, d.radius, n, d.domain.min, d.domain.max, d.n_fluid)
+    n_fluid = d.n_fluid + d.n_reserve  # fluid slots: the initial fluid and the reserve
+    n = n_fluid + d.n_wall + d.n_body
+    grid = geometry.solver_grid(dim, d.radius, n, d.domain.min, d.domain.max, n_fluid, d.n_reserve > 0)
     lists = geometry.list_layout(n, dim, scene.dx, d.radius)
     fx = scene_particle_fields(scene)
-    fp = Footprint(n=n, n_fluid=d.n_fluid, dim=dim, grid=grid)
+    fp = Footprint(n=n, n_fluid=n_fluid, dim=dim, grid=grid)
     fp.device["particles"] = fields_bytes(n, dim, CORE_FIELDS)
     fp.device["reorder scratch"] = fields_bytes(n, dim, scratch_fields(CORE_FIELDS + tuple(fx)))
     if fx:
         fp.device["effects"] = fields_bytes(n, dim, fx)
     fp.device["grid"] = grid.bytes
-    fp.device["pair sums"] = 4 * d.n_fluid * scene_pair_sums(scene)  # the force pass's far sides (CPU)
+    fp.device["pair sums"] = 4 * n_fluid * scene_pair_sums(scene)  # the force pass's far sides (CPU)
     if lists is not None:
         fp.device["neighbour lists"] = lists.bytes
     fp.snapshot_bytes = fields_bytes(n, dim, SNAPSHOT_ARRAYS) + fields_bytes(n, dim, fx)
@@ -131,11 +132,11 @@ def estimate(scene, video: tuple | None = None, renderer: str = "kernel", guard:
     run = ids + (2 if guard else 1) * fp.snapshot_bytes
     if video is not None:
         w, h = video[2]
-        fp.device["renderer"] = renderer_bytes(renderer, w, h, d.n_fluid, dim)
+        fp.device["renderer"] = renderer_bytes(renderer, w, h, n_fluid, dim)
         run += 3 * w * h  # the frame read back for the encoder
         fp.encoder_bytes = FFMPEG_BASE_BYTES + FFMPEG_BYTES_PER_PIXEL * w * h
     if window is not None:
-        fp.device["window"] = renderer_bytes("ggui", window[0], window[1], d.n_fluid, dim)
+        fp.device["window"] = renderer_bytes("ggui", window[0], window[1], n_fluid, dim)
     fp.host["initial arrays" if build >= run else "snapshot copies"] = int(max(build, run))
     return fp
 

@@ -7,7 +7,8 @@ copy). Bounds, stated once here:
   is in the air and comes back: not lost); no fluid centre inside a wall or body;
 - max compression rho/rho0 - 1 <= 0.5 (WCSPH is built for ~1%; 50% means a particle is
   being crushed, pressure ~ 16 B, and the run is no longer meaningful);
-- max speed <= 3 u_ref + the fastest body speed, u_ref = max(sqrt(2 g H), |v0|): no free-
+- max speed <= 3 max(u_ref, u_pour) + the fastest body speed, u_ref = max(sqrt(2 g H), |v0|),
+  u_pour the speed of poured water after its fall (tisph.scene.derived.pour_speed): no free-
   surface flow driven by gravity or the initial velocity gets faster than sqrt(2 g H);
   splashes stay below 2-3 times that (the reference gate run peaks at 10.7 m/s against a
   bound of 13.7 m/s).
@@ -30,7 +31,7 @@ SPEED_FACTOR = 3.0
 class Guard:
     def __init__(self, scene):
         d = scene.derived
-        self.max_speed = SPEED_FACTOR * max(d.u_ref, 1e-9) + d.u_body
+        self.max_speed = SPEED_FACTOR * max(d.u_ref, d.u_pour, 1e-9) + d.u_body
         self.max_compression = MAX_COMPRESSION
         self.domain = d.domain
 

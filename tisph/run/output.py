@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OutputError, UsageError
+from ..scene.derived import POUR_COLUMNS
 from ..scene.effects import scene_columns
 from ..scene.format import resolved_dict
 from ..sph.transducer import FILTER_HZ, cumulative_impulse, zero_phase_lowpass
@@ -49,12 +50,13 @@ SNAPSHOT_GLOB = "[0-9][0-9][0-9][0-9][0-9][0-9].npz"
 def series_columns(scene) -> list[str]:
     """The columns of series.csv for `scene`, in order: time and step, the side bodies'
     openings, the energies (with those the effects add), the extremes, the fluid on either
-    side of each side body, the gauges' levels, the bodies' work and the guard's counts."""
+    side of each side body, the gauges' levels, the bodies' work, the reserve's book (a
+    scene with sources, sinks or a reserve) and the guard's counts."""
     sides = scene.output.sides
     return (["t", "dt"] + [f"{b}_opening" for b in sides] + ENERGIES + list(scene_columns(scene)) + EXTREMES
             + [f"{b}_{side}" for b in sides for side in ("left", "right")]
             + [f"level_{k}" for k in range(len(scene.output.gauges))] + (["body_work"] if scene.bodies else [])
-            + GUARD)
+            + (list(POUR_COLUMNS) if scene.derived.n_reserve else []) + GUARD)
 
 
 def pressure_columns(names) -> list[str]:

@@ -340,9 +340,9 @@ class Run:
     def costs(self) -> dict:
         """What the run cost and covered: run.json's counts and timings, a study's cost columns."""
         sim, steps = self.sim, self.sim.steps - self.steps0
-        pps = sim.nf * steps / self.wall if self.wall > 0 else 0.0
+        pps = sim.n_fluid * steps / self.wall if self.wall > 0 else 0.0
         return {"simulated_time": sim.t, "steps": steps, "total_steps": sim.steps, "wall_seconds": self.wall,
-                "compile_seconds": self.compile_s, "fluid_particles": sim.nf, "particles": sim.N,
+                "compile_seconds": self.compile_s, "fluid_particles": sim.n_fluid, "particles": sim.N,
                 "particle_steps_per_second": pps}
 
     def finish(self) -> RunResult:

@@ -16,6 +16,11 @@ from .effects import every_family, scene_no_slip, scene_viscosity
 
 CFL_MAX = 0.25  # measured: cfl 0.3 with a stiff EOS (c0 = 40 sqrt(gH)) created 20% energy, 0.4 blew up
 C0_FACTOR = 10.0  # c0 = C0_FACTOR x the largest expected speed: density errors ~ (u/c0)^2 ~ 1 %
+# The diagnostics (and series.csv columns) of a scene with a reserve (tisph.sph.pour): active
+# fluid particles, those left in the reserve, the active fluid's mass, the mass and the
+# mechanical energy the sources brought and the sinks took away (per metre of depth in 2D).
+POUR_COLUMNS = ("fluid_count", "reserve", "fluid_mass", "emitted_mass", "drained_mass", "emitted_energy",
+                "drained_energy")
 
 
 def stable_dt(cfl: ti.template(), h: ti.template(), c0: ti.template(), v_max, a_max, nu: ti.template()):
@@ -37,7 +42,39 @@ def column_height(scene) -> float:
     if gnorm == 0:
         return 0.0
     ghat = -g / gnorm
-    return max(float(np.dot(np.array(f.max) - np.array(f.min), np.abs(ghat))) for f in scene.fluids)
+    return max((float(np.dot(np.array(f.max) - np.array(f.min), np.abs(ghat))) for f in scene.fluids), default=0.0)
+
+
+def source_particles(scene, source, until: float) -> float:
+    """Particles a source emits from its t0 to min(t1, until): rate / dx^dim per second."""
+    t1 = until if source.t1 is None else min(source.t1, until)
+    return max(0.0, t1 - source.t0) * source.rate / scene.dx ** scene.dim
+
+
+def reserve_size(scene) -> int:
+    """The reserve: the scene's `reserve`, or what its sources emit over their times (to
+    end_time for a source without t1); 0 without sources."""
+    if scene.reserve is not None:
+        return int(scene.reserve)
+    return sum(math.ceil(source_particles(scene, q, scene.end_time) - 1e-6) for q in scene.sources)
+
+
+def pour_speed(scene) -> float:
+    """The fastest speed poured water reaches: a source's speed after falling from its
+    centre to the lowest point of the scene's fluid and walls, sqrt(|v|^2 + 2 |g| dz)
+    (energy conservation; dz >= 0 measured along gravity); 0 without sources."""
+    g = np.array(scene.gravity, dtype=float)
+    gnorm = float(np.linalg.norm(g))
+    boxes = [(f.min, f.max) for f in scene.fluids] + [bx for w in scene.walls for bx in geometry.wall_boxes(w, scene.dx)]
+    lows = [p for lo, hi in boxes for p in geometry.corners(lo, hi)]
+    speed = 0.0
+    for q in scene.sources:
+        drop = 0.0
+        if gnorm > 0 and lows:
+            ghat = g / gnorm
+            drop = max(0.0, max(float(np.dot(np.array(p) - np.array(q.at), ghat)) for p in lows))
+        speed = max(speed, math.sqrt(float(np.dot(q.velocity, q.velocity)) + 2.0 * gnorm * drop))
+    return speed
 
 
 def body_driving_speed(scene, body, samples: int = 2001) -> float:
@@ -67,7 +104,7 @@ def body_driving_speed(scene, body, samples: int = 2001) -> float:
     v_ax = int(axes[0])
     up = -1.0 if g[v_ax] > 0 else 1.0  # sign of "up" along the vertical axis
     # Heights are measured as up * coordinate; the highest initial free surface:
-    level = max(max(up * f.min[v_ax], up * f.max[v_ax]) for f in scene.fluids)
+    level = max((max(up * f.min[v_ax], up * f.max[v_ax]) for f in scene.fluids), default=-math.inf)
     tol = 1e-9
     speed = 0.0
     for d, u in zip(disp, vel):
@@ -99,12 +136,14 @@ class Derived:
     n_fluid: int
     n_wall: int
     n_body: int
+    n_reserve: int  # fluid slots beyond the initial fluid (reserve_size)
     track_ids: tuple  # output.track resolved to 1-based fluid ids
     H: float  # tallest column along gravity
     u_ref: float  # max(sqrt(2 g H), |v0|): the fastest flow gravity or the start can make
     u_body: float  # fastest body speed over the run (the guard's speed bound)
     u_drive: float  # fastest speed at which a body face moves into water (body_driving_speed)
-    u_max: float  # max(u_ref, u_drive): the speeds c0 is set for
+    u_pour: float  # fastest speed of poured water (pour_speed)
+    u_max: float  # max(u_ref, u_drive, u_pour): the speeds c0 is set for
     nu: float  # kinematic viscosity of the enabled effects (for the viscous limit)
     dt_acoustic: float
     dt_force: float
@@ -131,13 +170,15 @@ def derive(scene, err, box_type):
     n_body = sum(geometry.solid_count([(b.min, b.max)], dx) for b in scene.bodies)
     H = column_height(scene)
     u_grav = math.sqrt(2.0 * gnorm * H)
-    u_init = max(float(np.linalg.norm(f.velocity)) for f in scene.fluids)
+    u_init = max((float(np.linalg.norm(f.velocity)) for f in scene.fluids), default=0.0)
     u_ref = max(u_grav, u_init)
     u_body = max([motion.law_speed_bound(motion.make_law(b.motion), scene.end_time) for b in scene.bodies] or [0.0])
     u_drive = max([body_driving_speed(scene, b) for b in scene.bodies] or [0.0])
+    u_pour = pour_speed(scene)
     # The speeds the water can reach: the free fall from the tallest column, the initial
-    # velocity, and a body's speed only where it drives the water (body_driving_speed).
-    u_max = max(u_grav, u_init, u_drive)
+    # velocity, a body's speed only where it drives the water (body_driving_speed), and
+    # poured water's (pour_speed).
+    u_max = max(u_grav, u_init, u_drive, u_pour)
     c0 = ph.c0 if ph.c0 is not None else C0_FACTOR * u_max
     B = c0 * c0 * ph.rho0 / ph.gamma
     cfl = scene.time.cfl
@@ -177,7 +218,8 @@ def derive(scene, err, box_type):
             if not dom.min[d] <= v <= dom.max[d]:
                 err(f"output.gauges[{k}]", f"position {list(gpos)} lies outside the domain")
     return Derived(h=h, radius=2.0 * h, mass=mass, c0=c0, B=B, n_fluid_blocks=n_blocks, n_fluid=n_fluid,
-                   n_wall=n_wall, n_body=n_body, track_ids=track_ids, H=H, u_ref=u_ref, u_body=u_body, u_drive=u_drive, u_max=u_max,
+                   n_wall=n_wall, n_body=n_body, n_reserve=reserve_size(scene), track_ids=track_ids, H=H, u_ref=u_ref,
+                   u_body=u_body, u_drive=u_drive, u_pour=u_pour, u_max=u_max,
                    nu=nu,
                    dt_acoustic=dt_ac, dt_force=dt_f, dt_viscous=dt_v,
                    dt=scene.time.dt if scene.time.dt is not None else dt_lim, domain=dom)

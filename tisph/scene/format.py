@@ -90,6 +90,31 @@ class Body(Box):
 
 
 @dataclass(frozen=True)
+class Source:
+    """Where water enters (tisph.sph.pour): fluid particles from the reserve appear on the
+    lattice points dx apart around `at`, within `radius`, where no fluid is near."""
+
+    at: tuple = param("vec", unit="m", doc="centre of the source; its particles sit on the lattice points c + dx k"
+                      " (k integer) within radius, one per point that no fluid centre is within 0.9 dx of")
+    radius: float = param("float", 0.0, "m", "radius of the disc (3D: ball) of lattice points (0: the centre only)",
+                          lo=0.0)
+    rate: float = param("float", unit="m^dim/s", doc="volume emitted per second (2D: m^2/s, per metre of depth);"
+                        " rate / dx^dim particles per second, mass rate rho0 x rate", lo=0.0, lo_open=True)
+    velocity: tuple = param("vec", None, "m/s", "velocity of the emitted water (default zero)")
+    t0: float = param("float", 0.0, "s", "start of the emission", lo=0.0)
+    t1: float | None = param("float", None, "s", "end of the emission (default: never)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class Sink(Box):
+    """Where water leaves (tisph.sph.pour): fluid whose centre enters the box is removed
+    (back to the reserve)."""
+
+    min: tuple = param("vec", unit="m", doc="lower corner of the box that removes fluid whose centre lies in it")
+    max: tuple = param("vec", unit="m", doc="upper corner of the box")
+
+
+@dataclass(frozen=True)
 class Physics:
     rho0: float = param("float", 1000.0, "kg/m^3", "rest density", lo=0.0, lo_open=True)
     h_factor: float = param("float", 1.3, "", "smoothing length h = h_factor * dx", lo=1.0, hi=2.5)
@@ -154,10 +179,16 @@ class Scene:
     dim: int = param("int", doc="spatial dimension", choices=(1, 2, 3))
     dx: float = param("float", unit="m", doc="particle spacing", lo=0.0, lo_open=True, hi=1.0)
     end_time: float = param("float", unit="s", doc="simulated time of a run", lo=0.0, lo_open=True, hi=1e4)
+    reserve: int | None = param("int", None, "", "fluid particles allocated at build time beyond the initial"
+                                " fluid, for the sources and the live window's emitter (default: what the sources"
+                                " emit over their times; 0 without sources); > 0 also gives the pointer's emitter"
+                                " and drain", lo=0)
     domain: Box = table("domain", Box)
     fluids: tuple = table("fluid", Fluid, many=True)
     walls: tuple = table("wall", Wall, many=True)
     bodies: tuple = table("body", Body, many=True)
+    sources: tuple = table("source", Source, many=True)
+    sinks: tuple = table("sink", Sink, many=True)
     physics: Physics = table("physics", Physics)
     time: Time = table("time", Time)
     output: Output = table("output", Output)
@@ -502,8 +533,9 @@ def from_dict(raw: dict, path: str = "<scene>", default_name: str = "scene") -> 
             items = []
         nested = tuple(key for key, _, _ in tables_of(cls))  # validated below ([body.motion])
         arrays[name] = [c.table(it, f"{name}[{k}]", ARRAYS[name], dim, nested) or {} for k, it in enumerate(items)]
-    if not arrays["fluid"]:
-        c.err("fluid", "at least one [[fluid]] block is required")
+    if not arrays["fluid"] and not arrays["source"] and not (top or {}).get("reserve"):
+        c.err("fluid", "at least one [[fluid]] block is required (or a [[source]], or a reserve > 0 for the"
+                       " live window's emitter)")
     motions = []
     for k, it in enumerate(raw.get("body", []) if isinstance(raw.get("body"), list) else []):
         key = f"body[{k}].motion"
@@ -601,6 +633,8 @@ def _build(raw, path, default_name, top, sec, arrays, motions, effects) -> Scene
         fluids=tuple(Fluid(**f | {"velocity": f["velocity"] or zero}) for f in arrays["fluid"]),
         walls=tuple(Wall(**w) for w in arrays["wall"]),
         bodies=bodies,
+        sources=tuple(Source(**q | {"velocity": q["velocity"] or zero}) for q in arrays["source"]),
+        sinks=tuple(Sink(**q) for q in arrays["sink"]),
         physics=Physics(**sec["physics"]),
         time=Time(**sec["time"]),
         output=Output(**sec["output"]),
@@ -645,10 +679,11 @@ def _fluid_blocks_thick_enough(c: _Check, s: Scene, tol: float) -> None:
 
 
 def _walls_well_formed(c: _Check, s: Scene, tol: float) -> None:
-    """A wall's max lies above its min."""
-    for k, w in enumerate(s.walls):
-        if any(w.max[d] <= w.min[d] for d in range(s.dim)):
-            c.err(f"wall[{k}].max", "must be above min on every axis")
+    """A wall's (and a sink's) max lies above its min."""
+    for name, boxes in (("wall", s.walls), ("sink", s.sinks)):
+        for k, w in enumerate(boxes):
+            if any(w.max[d] <= w.min[d] for d in range(s.dim)):
+                c.err(f"{name}[{k}].max", "must be above min on every axis")
 
 
 def _bodies_well_formed(c: _Check, s: Scene, tol: float) -> None:
@@ -743,6 +778,26 @@ def _sides_name_bodies(c: _Check, s: Scene, tol: float) -> None:
             c.err(f"output.sides[{k}]", f"body {n!r} is named twice")
 
 
+def _sources_well_formed(c: _Check, s: Scene, tol: float) -> None:
+    """A source's end lies after its start."""
+    for k, q in enumerate(s.sources):
+        if q.t1 is not None and q.t1 <= q.t0:
+            c.err(f"source[{k}].t1", f"must be greater than t0 = {q.t0:g}, got {q.t1:g}")
+
+
+def _sources_outside_solids(c: _Check, s: Scene, tol: float) -> None:
+    """A source's centre lies in no wall or body (nor, with a given domain, outside it)."""
+    solids = [(f"wall[{k}]", bx) for k, w in enumerate(s.walls) for bx in geometry.wall_boxes(w, s.dx)]
+    solids += [(f"body[{k}] ({b.name})", (b.min, b.max)) for k, b in enumerate(s.bodies)]
+    for k, q in enumerate(s.sources):
+        for name, (lo, hi) in solids:
+            if all(lo[d] < q.at[d] < hi[d] for d in range(s.dim)):
+                c.err(f"source[{k}].at", f"[{_fmt(q.at)}] lies inside {name} [{_fmt(lo)}]..[{_fmt(hi)}]")
+        if _domain_given(s) and not all(s.domain.min[d] <= q.at[d] <= s.domain.max[d] for d in range(s.dim)):
+            c.err(f"source[{k}].at", f"[{_fmt(q.at)}] lies outside the domain"
+                                     f" [{_fmt(s.domain.min)}]..[{_fmt(s.domain.max)}]")
+
+
 def _domain_given(s: Scene) -> bool:
     return s.domain.min is not None and s.domain.max is not None
 
@@ -770,21 +825,21 @@ def _domain_whole(c: _Check, s: Scene, tol: float) -> None:
 
 
 def _c0_derivable(c: _Check, s: Scene, tol: float) -> None:
-    """Without c0, some speed to derive it from: gravity, an initial velocity or a body."""
+    """Without c0, some speed to derive it from: gravity, an initial or a source's velocity, or a body."""
     g = s.gravity
     if s.physics.c0 is None and math.sqrt(sum(x * x for x in g)) == 0 and not any(
-        any(v != 0 for v in f.velocity) for f in s.fluids
+        any(v != 0 for v in f.velocity) for f in s.fluids + s.sources
     ) and not s.bodies:
-        c.err("physics.c0", "required when there is no gravity, no initial velocity and no moving body"
+        c.err("physics.c0", "required when there is no gravity, no initial or source velocity and no moving body"
                             " (no speed to derive it from)")
 
 
 # The rules, in the order they report; a stage runs only when the ones before it found
 # nothing (the second measures the solids and boxes that the first checks).
 SEMANTIC_RULES = (
-    (_fluid_blocks_thick_enough, _walls_well_formed, _bodies_well_formed),
+    (_fluid_blocks_thick_enough, _walls_well_formed, _bodies_well_formed, _sources_well_formed),
     (_solids_thick_enough, _fluid_outside_solids, _sensors_on_surfaces, _sensor_names_unique, _sides_name_bodies,
-     _domain_above_min, _domain_contains_fluid, _domain_whole, _c0_derivable),
+     _domain_above_min, _domain_contains_fluid, _domain_whole, _sources_outside_solids, _c0_derivable),
 )
 
 

@@ -79,6 +79,15 @@ def solid_count(boxes, dx: float) -> int:
     return sum(math.prod(solid_shape(lo, hi, dx)) for lo, hi in boxes)
 
 
+def ball_offsets(radius: float, dim: int) -> np.ndarray:
+    """The integer vectors k with |k| <= radius (in lattice spacings; the centre always among
+    them), (n, dim), in C order: a source's lattice points c + dx k (tisph.sph.pour)."""
+    K = int(math.floor(radius + 1e-6))
+    axis = np.arange(-K, K + 1)
+    k = np.stack(np.meshgrid(*([axis] * dim), indexing="ij"), -1).reshape(-1, dim)
+    return k[(k ** 2).sum(1) <= (radius + 1e-6) ** 2]
+
+
 GRID_SCAN_BLOCK = 256  # cells per block of the neighbour grid's prefix sum (tisph.sph.neighbours)
 # Neighbour-grid cells per support radius, by dimension (tisph.sph.neighbours): 2 = cells of edge h,
 # 30 % (2D) and 42 % (3D) fewer candidates than cells of edge 2h; in 1D a row is one range anyway.
@@ -129,30 +138,39 @@ class GridLayout:
     n_cells: int
     n_blocks: int
     arrays: tuple  # ((name, length), ...), all int32
+    parked: bool = False  # one cell more, after the grid's: the reserve's (tisph.sph.pour), never walked
+
+    @property
+    def n_slots(self) -> int:
+        """Cells counted and scanned: the grid's, and the parking cell where there is one."""
+        return self.n_cells + int(self.parked)
 
     @property
     def bytes(self) -> int:
         return 4 * sum(n for _, n in self.arrays)
 
 
-def grid_layout(n: int, lo, hi, cell: float, n_fluid: int, k: int = 1) -> GridLayout:
+def grid_layout(n: int, lo, hi, cell: float, n_fluid: int, k: int = 1, parked: bool = False) -> GridLayout:
     """Cells per axis ceil((hi - lo) / cell); per cell its count, fluid count, start and start in
     the fluid's order, per block of GRID_SCAN_BLOCK cells the partial sums of both, per particle
-    its cell, rank and sorted index, per fluid particle its index in the fluid's cell order."""
+    its cell, rank and sorted index, per fluid particle its index in the fluid's cell order.
+    `parked`: one cell more (the reserve's), after the others in the scan."""
     res = tuple(max(1, int(math.ceil((float(h) - float(l)) / float(cell)))) for l, h in zip(lo, hi))
     n_cells = math.prod(res)
-    n_blocks = (n_cells + GRID_SCAN_BLOCK - 1) // GRID_SCAN_BLOCK
-    arrays = (("cell_count", n_cells), ("cell_fluid", n_cells), ("cell_start", n_cells),
-              ("fluid_start", n_cells), ("block_sum", n_blocks), ("block_fluid", n_blocks),
+    n_slots = n_cells + int(parked)
+    n_blocks = (n_slots + GRID_SCAN_BLOCK - 1) // GRID_SCAN_BLOCK
+    arrays = (("cell_count", n_slots), ("cell_fluid", n_slots), ("cell_start", n_slots),
+              ("fluid_start", n_slots), ("block_sum", n_blocks), ("block_fluid", n_blocks),
               ("cell_of", n), ("rank", n), ("sorted_ids", n), ("fluid_ids", max(1, n_fluid)))
-    return GridLayout(tuple(float(v) for v in lo), float(cell), int(k), res, n_cells, n_blocks, arrays)
+    return GridLayout(tuple(float(v) for v in lo), float(cell), int(k), res, n_cells, n_blocks, arrays, bool(parked))
 
 
-def solver_grid(dim: int, radius: float, n: int, lo, hi, n_fluid: int) -> GridLayout:
+def solver_grid(dim: int, radius: float, n: int, lo, hi, n_fluid: int, parked: bool = False) -> GridLayout:
     """The grid a simulation walks: cells of edge `grid_reach` / CELLS_PER_RADIUS over the
-    domain [lo, hi] (the one place that sizes it: the solver and tisph.run.footprint)."""
+    domain [lo, hi] (the one place that sizes it: the solver and tisph.run.footprint); with a
+    reserve (`parked`) its parking cell."""
     k = CELLS_PER_RADIUS[dim]
-    return grid_layout(n, lo, hi, grid_reach(dim, radius) / k, n_fluid, k)
+    return grid_layout(n, lo, hi, grid_reach(dim, radius) / k, n_fluid, k, parked)
 
 
 def tank_solid_boxes(lo, hi, layers: int, dx: float, open_top: bool):

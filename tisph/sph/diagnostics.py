@@ -6,15 +6,15 @@ import taichi as ti
 from ..device import ScalarBlock
 
 TOTALS = ("kinetic", "potential", "max_speed", "max_error", "error_sum", "max_compression",
-          "nonfinite", "lost", "inside")
+          "nonfinite", "lost", "inside", "active")
 
 
 @ti.data_oriented
 class FluidSums:
     """Mass-weighted sums over the fluid, for the effects' diagnostics."""
 
-    def __init__(self, c, fields_builder):
-        self.c = c
+    def __init__(self, c, f, fields_builder):
+        self.c, self.f = c, f
         self.sum = ti.field(ti.f32)
         fields_builder.place(self.sum)
 
@@ -22,7 +22,8 @@ class FluidSums:
     def _fluid_mass_sum(self, q: ti.template()):
         self.sum[None] = 0.0
         for i in range(self.c.nf):
-            self.sum[None] += self.c.m * q[i]
+            if self.f.active(i):
+                self.sum[None] += self.c.m * q[i]
 
     def fluid_mass_sum(self, q) -> float:
         """sum_i m q_i over the fluid (e.g. internal energy from specific energy e)."""
@@ -35,10 +36,10 @@ class Diagnostics:
     """c: Constants; f: particle fields; clock: the device clock; walls (the inside-a-solid
     test and the guard's count), bodies, probes (the gauges' levels), effects (their
     columns); sides: ((name, body index), ...) of the bodies whose opening and the fluid on
-    either side are reported (the scene's output.sides)."""
+    either side are reported (the scene's output.sides); pour: the reserve's book, or None."""
 
-    def __init__(self, c, f, clock, walls, bodies, probes, effects, sides, fields_builder):
-        self.c, self.f, self.clock = c, f, clock
+    def __init__(self, c, f, clock, walls, bodies, probes, effects, sides, fields_builder, pour=None):
+        self.c, self.f, self.clock, self.pour = c, f, clock, pour
         self.walls, self.bodies, self.probes, self.effects = walls, bodies, probes, effects
         self.sides = tuple(sides)
         self.totals = ti.Struct.field({k: ti.f32 for k in TOTALS})
@@ -52,7 +53,10 @@ class Diagnostics:
     def _reduce(self):
         c, f = self.c, self.f
         for i in range(c.nf):
+            if not f.active(i):
+                continue
             xi, vi = f.x[i], f.v[i]
+            self.totals[None].active += 1.0
             v2 = vi.dot(vi)
             self.totals[None].kinetic += 0.5 * c.m * v2
             pe = 0.0
@@ -110,7 +114,7 @@ class Diagnostics:
             "mechanical_energy": d["kinetic"] + d["potential"],
             "max_speed": d["max_speed"],
             "max_density_error": d["max_error"],
-            "mean_density_error": d["error_sum"] / max(1, c.nf),
+            "mean_density_error": d["error_sum"] / max(1.0, d["active"]),
             "max_compression": d["max_compression"],
             "lost": int(d["lost"]),
             "inside_solid": int(d["inside"]),
@@ -124,6 +128,8 @@ class Diagnostics:
             for k, (name, b) in enumerate(self.sides):
                 out[f"{name}_opening"] = self.bodies.current(b)  # from its law or its hold
                 out[f"{name}_left"], out[f"{name}_right"] = int(counts[2 * k]), int(counts[2 * k + 1])
+        if self.pour is not None:
+            out.update(self.pour.diagnostics(d["active"]))
         out.update(self.probes.levels())
         for e in self.effects:
             out.update(e.diagnostics(out))

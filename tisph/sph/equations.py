@@ -128,6 +128,8 @@ class Equations:
         """
         c, f = self.c, self.f
         for i in range(c.nf):
+            if not f.active(i):
+                continue
             acc = ti.Vector([0.0, 0.0])
             self.grid.for_each_neighbour(i, f.x, c.radius, self._density_task, acc)
             if ti.static(self.density_form == "summation"):
@@ -136,6 +138,8 @@ class Equations:
                 f.rho_prev[i] = acc[0] / acc[1]
         ti.loop_config(serialize=c.serial_light)
         for i in range(c.nf):
+            if not f.active(i):
+                continue
             f.rho[i] = f.rho_prev[i]
             p = self.eos.pressure(f.rho[i])
             if ti.static(self.density_form == "summation"):
@@ -223,7 +227,7 @@ class Equations:
         first_cell = s * self.strip_cols * self.cells_per_col
         end_cell = ti.min(first_cell + self.strip_cols * self.cells_per_col, grid.n_cells)
         end = c.nf
-        if end_cell < grid.n_cells:
+        if end_cell < grid.n_cells or ti.static(grid.parked):  # (the parking cell's start ends the last strip)
             end = grid.fluid_start[end_cell]
         for q in range(grid.fluid_start[first_cell], end):
             i = grid.fluid_ids[q]
@@ -242,6 +246,8 @@ class Equations:
         c, f = self.c, self.f
         if ti.static(self.gather):
             for i in range(c.nf):
+                if not f.active(i):
+                    continue
                 acc = ti.Vector.zero(ti.f32, self.force_slots)
                 self.pairs.for_each_neighbour(i, f.x, c.radius, self._gather_task, acc)
                 self._finish(i, acc)
@@ -254,6 +260,8 @@ class Equations:
                 if t % k == 0:
                     self._strip_pairs(2 * (t // k) + 1)
             for i in range(c.nf):
+                if not f.active(i):
+                    continue
                 acc = self.far[i]
                 self.far[i] = ti.Vector.zero(ti.f32, self.force_slots)
                 self._finish(i, acc)

@@ -65,16 +65,19 @@ class Integrator:
     bodies, grid, lists (Verlet lists or None), equations, walls, pressure, eos, hooks: the
     step's collaborators; recorder: the wall pressure sensors (or None), recorded after every
     step; reorder: called every REORDER_EVERY steps to store the fluid in cell order;
-    serial_steps: run several steps per launch, every pass serial (`steps`)."""
+    serial_steps: run several steps per launch, every pass serial (`steps`); pour: the
+    exchange with the reserve at the end of every step (tisph.sph.pour), or None."""
 
     def __init__(self, c, time, physics, f, clock, speed, bodies, grid, lists, equations, walls, pressure, eos,
-                 hooks, recorder, reorder, serial_steps, fields_builder):
+                 hooks, recorder, reorder, serial_steps, fields_builder, pour=None):
         self.c, self.f, self.clock = c, f, clock
         self.speed, self.bodies = speed, bodies
         self.grid, self.lists = grid, lists
         self.has_lists = lists is not None
         self.equations, self.walls, self.pressure, self.eos, self.hooks = equations, walls, pressure, eos, hooks
         self.recorder, self.reorder = recorder, reorder
+        self.pour = pour  # sources, sinks and the reserve (tisph.sph.pour), or None
+        self.has_pour = pour is not None
         # Several steps per launch (all passes serial): small scenes without sensors.
         self.serial_steps = bool(serial_steps) and recorder is None
         self.cfl = time.cfl
@@ -146,7 +149,7 @@ class Integrator:
             self.bodies.evaluate(self.clock.state[None].tau + 0.5 * dt * self.speed[None], t + 0.5 * dt)
         ti.loop_config(serialize=c.serial_light)
         for i in range(c.nf):
-            if self.starting[None] == 1:
+            if self.starting[None] == 1 or not f.active(i):
                 continue
             dt = self.clock.state[None].dt
             f.x[i] += 0.5 * dt * self._drift_velocity(i)
@@ -180,7 +183,7 @@ class Integrator:
             self.bodies.evaluate(self.clock.state[None].tau, self.clock.state[None].t)
         ti.loop_config(serialize=c.serial_light)
         for i in range(c.nf):
-            if self.starting[None] == 1:
+            if self.starting[None] == 1 or not f.active(i):
                 continue
             dt = self.clock.state[None].dt
             f.v[i] = f.v_prev[i] + dt * f.a[i]
@@ -231,6 +234,8 @@ class Integrator:
         self.walls.wall_pressure()
         self.equations.forces()
         self._correct()
+        if ti.static(self.has_pour):
+            self.pour.exchange(self.starting)
 
     def steps(self, n: int) -> None:
         """n steps (launches only; nothing is read back): in launches of several steps where

@@ -38,8 +38,11 @@ class NeighbourGrid:
     """
 
     def __init__(self, fb: ti.FieldsBuilder, layout, n: int, dim: int, serial_light: bool,
-                 serial_count: bool = False, n_fluid: int | None = None):
-        """layout: tisph.scene.geometry.GridLayout (cell edge, cells per reach, the arrays)."""
+                 serial_count: bool = False, n_fluid: int | None = None, kind=None):
+        """layout: tisph.scene.geometry.GridLayout (cell edge, cells per reach, the arrays);
+        with a parking cell (`layout.parked`), `kind` is the particles' kind field: a fluid
+        slot out of use (Kind.RESERVE) is counted in the parking cell, which comes last in
+        the fluid's order and which no walk visits."""
         self.dim = dim
         self.n = n
         self.nf = n if n_fluid is None else int(n_fluid)
@@ -48,6 +51,11 @@ class NeighbourGrid:
         self.lo = list(layout.lo)
         self.res = list(layout.res)
         self.n_cells = layout.n_cells
+        self.parked = layout.parked
+        self.n_slots = layout.n_slots
+        self.kind = kind
+        if self.parked and kind is None:
+            raise ValueError("a grid with a parking cell needs the particles' kind field")
         self.n_blocks = layout.n_blocks
         self.serial_light = serial_light
         self.serial_count = serial_light or serial_count  # fixes the order within cells
@@ -63,6 +71,14 @@ class NeighbourGrid:
         # A row's starts, counts and ids: all particles (False) or the fluid only (True).
         self._row_arrays = {False: (self.cell_start, self.cell_count, self.sorted_ids),
                             True: (self.fluid_start, self.cell_fluid, self.fluid_ids)}
+
+    @ti.func
+    def in_use(self, i):
+        """Fluid slot i holds water (constant True without a parking cell)."""
+        on = True
+        if ti.static(self.parked):
+            on = self.kind[i] == 0
+        return on
 
     @ti.func
     def cell_coord(self, xi):
@@ -109,7 +125,7 @@ class NeighbourGrid:
     @ti.func
     def _fill(self, x: ti.template(), gated: ti.template()):
         ti.loop_config(serialize=self.serial_light)
-        for c in range(self.n_cells):
+        for c in range(self.n_slots):
             if self._on(gated):
                 self.cell_count[c] = 0
                 self.cell_fluid[c] = 0
@@ -117,6 +133,9 @@ class NeighbourGrid:
         for i in range(self.n):
             if self._on(gated):
                 c = self.linear(self.cell_coord(x[i]))
+                if ti.static(self.parked):
+                    if i < self.nf and self.kind[i] != 0:  # a reserve slot: the parking cell
+                        c = self.n_cells
                 self.cell_of[i] = c
                 if i < self.nf:
                     self.rank[i] = ti.atomic_add(self.cell_fluid[c], 1)
@@ -129,7 +148,7 @@ class NeighbourGrid:
                 sf = 0
                 for k in range(SCAN_BLOCK):
                     c = b * SCAN_BLOCK + k
-                    if c < self.n_cells:
+                    if c < self.n_slots:
                         # Read each cell once into locals: the read-modify-write of cell_count
                         # followed by a read of it lost the sums on Vulkan (lavapipe; Taichi 1.7).
                         nf_c = self.cell_fluid[c]
@@ -153,7 +172,7 @@ class NeighbourGrid:
                     s += t
                     sf += tf
         ti.loop_config(serialize=self.serial_light)
-        for c in range(self.n_cells):
+        for c in range(self.n_slots):
             if self._on(gated):
                 self.cell_start[c] += self.block_sum[c // SCAN_BLOCK]
                 self.fluid_start[c] += self.block_fluid[c // SCAN_BLOCK]
@@ -439,7 +458,8 @@ class NeighbourList:
             if self.stale[None] == 1:
                 found = ti.Vector([0])
                 if i < self.nf:
-                    self.grid.for_each_neighbour(i, x, self.radius + self.skin, self._add, found)
+                    if self.grid.in_use(i):  # a reserve slot keeps an empty list
+                        self.grid.for_each_neighbour(i, x, self.radius + self.skin, self._add, found)
                 else:
                     self.grid.for_each_fluid_near(i, x[i], x, self.radius + self.skin, self._add, found)
                 self.count[i] = found[0]
@@ -499,7 +519,7 @@ class CellOrder:
     particles: the particle fields (all but kind and body_id move); grid: whose last build
     gives the order; lists: the Verlet lists over it (they follow the particles), or None."""
 
-    STAY = ("kind", "body_id")  # the same for every fluid particle: not permuted
+    STAY = ("kind", "body_id")  # the same for every fluid particle (without a reserve): not permuted
 
     def __init__(self, c, particles, grid, lists, fields_builder):
         self.c, self.particles, self.grid, self.lists = c, particles, grid, lists
@@ -515,7 +535,8 @@ class CellOrder:
     def reorder(self):
         """Store the fluid in the cell order of the last grid build; ids, tracked particles
         and outputs follow, and so do the lists (no rebuild)."""
-        moving = [f for name, f in self.particles.fields.items() if name not in self.STAY]
+        stay = self.STAY if not self.particles.reserve else ("body_id",)  # reserve slots: kind moves
+        moving = [f for name, f in self.particles.fields.items() if name not in stay]
         if self.lists is not None:
             self.lists.remap()
             moving += list(self.lists.per_particle)

@@ -21,6 +21,7 @@ class Kind(IntEnum):
     FLUID = 0
     WALL = 1
     BODY = 2
+    RESERVE = 3  # a fluid slot not in use (tisph.sph.pour): stored with the fluid, in no pass
 
 
 def hydrostatic_pressure(pts, block, g, rho0) -> np.ndarray:
@@ -34,7 +35,8 @@ def initial_particles(scene, eos_density) -> dict:
     """Positions, velocities, densities, pressures, kinds, body ids and 1-based ids of all
     particles at t = 0, as numpy arrays. Fluid blocks start at rest pressure (`zero`) or in
     hydrostatic balance under gravity (`hydrostatic`, the default), with the density of
-    that pressure from the EOS (`eos_density(p)`)."""
+    that pressure from the EOS (`eos_density(p)`). The reserve's slots (Kind.RESERVE, at rest
+    at rho0) follow the initial fluid."""
     dx, dim = scene.dx, scene.dim
     rho0 = scene.physics.rho0
     g = np.array(scene.gravity, dtype=float)
@@ -51,6 +53,14 @@ def initial_particles(scene, eos_density) -> dict:
         rhos.append(eos_density(p))
         kinds.append(np.full(len(pts), Kind.FLUID))
         bodies.append(np.full(len(pts), -1))
+    n_reserve = scene.derived.n_reserve
+    if n_reserve:  # the reserve's slots, after the initial fluid, at the domain's lower corner
+        xs.append(np.tile(np.array(scene.derived.domain.min, dtype=float), (n_reserve, 1)))
+        vs.append(np.zeros((n_reserve, dim)))
+        ps.append(np.zeros(n_reserve))
+        rhos.append(eos_density(np.zeros(n_reserve)))
+        kinds.append(np.full(n_reserve, Kind.RESERVE))
+        bodies.append(np.full(n_reserve, -1))
     for w in scene.walls:
         pts = geometry.solid_particles(geometry.wall_boxes(w, dx), dx)
         xs.append(pts)
@@ -114,7 +124,7 @@ RATE_FIELDS = ("a", "drho")
 SNAPSHOT_ARRAYS = ((("id", 1, "i64"), ("kind", 1, "i32"), ("m", 1, "f32"))
                    + tuple(spec for spec in CORE_FIELDS if spec[0] in STATE_FIELDS + RATE_FIELDS))
 SNAPSHOT_SCALARS = ("t", "t_host", "steps", "launches", "corrections")  # not per particle
-SNAPSHOT_SCALAR_PREFIXES = ("clock.", "bodies.")  # the device clock and the bodies' work
+SNAPSHOT_SCALAR_PREFIXES = ("clock.", "bodies.", "pour.")  # the device clock, the bodies' work, the reserve's book
 
 
 class Particles:
@@ -126,8 +136,9 @@ class Particles:
 
     CORE = tuple(name for name, _, _ in CORE_FIELDS)
 
-    def __init__(self, fields_builder, n: int, dim: int):
+    def __init__(self, fields_builder, n: int, dim: int, reserve: bool = False):
         self.n, self.dim = n, dim
+        self.reserve = bool(reserve)  # fluid slots may be out of use (Kind.RESERVE)
         self._fb = fields_builder
         self.fields: dict = {}
         self._specs: dict = {}  # name -> (dtype, components or None)
@@ -135,6 +146,15 @@ class Particles:
         self._io_kernels: dict = {}
         for name, comps, typ in CORE_FIELDS:
             self._new(name, getattr(ti, typ), dim if comps == "dim" else None)
+
+    @ti.func
+    def active(self, i):
+        """Fluid slot i holds water (not a reserve slot); constant True without a reserve, so
+        a scene without one compiles no test."""
+        on = True
+        if ti.static(self.reserve):
+            on = self.kind[i] == 0  # Kind.FLUID
+        return on
 
     def _new(self, name, dtype, n):
         f = ti.field(dtype) if n is None else ti.Vector.field(n, dtype)

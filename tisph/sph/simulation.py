@@ -31,6 +31,7 @@ from .integrator import BATCH, Clock, Integrator
 from .kernel import make_kernel
 from .neighbours import CellOrder, NeighbourGrid, NeighbourList
 from .particles import RATE_FIELDS, SNAPSHOT_SCALARS, STATE_FIELDS, Kind, Particles, initial_particles
+from .pour import Pour
 from .probes import PressureProbes, Probes
 from .schedule import Periodic, run_events
 from .walls import Walls
@@ -65,7 +66,9 @@ class Simulation:
 
         init = initial_particles(scene, self.eos.density_host)
         kinds = init["kind"]
-        nf, n_wall, n = int(np.sum(kinds == Kind.FLUID)), int(np.sum(kinds == Kind.WALL)), len(kinds)
+        nf = int(np.sum((kinds == Kind.FLUID) | (kinds == Kind.RESERVE)))  # fluid slots, the reserve's included
+        n_wall, n = int(np.sum(kinds == Kind.WALL)), len(kinds)
+        reserve = d.n_reserve > 0
         serial_light = runtime.is_cpu() and n < SERIAL_BELOW
         # (a scene with pressure sensors reads them every step: one step per launch)
         serial_steps = runtime.is_cpu() and n < SERIAL_STEPS_BELOW and not scene.output.pressure_probes
@@ -85,12 +88,13 @@ class Simulation:
         n_matrix = compat.matrix_field_count()
         fb = ti.FieldsBuilder()
         try:
-            f = self.particles = device.compile(Particles)(fb, c.N, c.dim)
+            f = self.particles = device.compile(Particles)(fb, c.N, c.dim, reserve)
             self.live = LiveParameters(fb)
             speed = self.live.add("body.speed", 1.0)  # time factor of the motion laws
             self.bodies = device.compile(BodyMotion)(scene, self.solids, fb, speed)
-            grid = geometry.solver_grid(c.dim, c.radius, c.N, c.domain_lo, c.domain_hi, c.nf)
-            self.grid = NeighbourGrid(fb, grid, c.N, c.dim, serial_light, serial_count=self.deterministic, n_fluid=c.nf)
+            grid = geometry.solver_grid(c.dim, c.radius, c.N, c.domain_lo, c.domain_hi, c.nf, reserve)
+            self.grid = NeighbourGrid(fb, grid, c.N, c.dim, serial_light, serial_count=self.deterministic, n_fluid=c.nf,
+                                      kind=f.kind if reserve else None)
             layout = geometry.list_layout(c.N, c.dim, c.dx, c.radius)
             # The passes' pairs: Verlet lists over the grid (3D), or the grid's walk itself.
             self.lists = NeighbourList(fb, self.grid, c.radius, layout, c.nbody0) if layout else None
@@ -98,7 +102,7 @@ class Simulation:
             self.order = CellOrder(c, f, self.grid, self.lists, fb)
             self.clock = Clock(fb)
             self.pressure = Pressure(c, f)
-            self.sums = FluidSums(c, fb)
+            self.sums = FluidSums(c, f, fb)
             self.hooks = Hooks()
             self.effects = effects_mod.build(scene, EffectContext(c, f, self.kernel, self.eos, self.pressure,
                                                                   self.solids, self.live, self.sums, self.hooks))
@@ -112,14 +116,17 @@ class Simulation:
             self.pressure_probes = (PressureProbes(c, scene, f, self.kernel, self.grid, self.clock, self.bodies, fb,
                                                    BATCH)
                                     if scene.output.pressure_probes else None)
+            # Sources, sinks and the reserve (a scene's reserve > 0 adds the pointer's emitter and drain).
+            self.pour = (Pour(c, scene, f, self.grid, self.lists, self.walls, self.pressure, self.eos, self.clock,
+                              self.live, bool(scene.reserve), fb) if reserve else None)
             self.integrator = Integrator(c, scene.time, ph, f, self.clock, speed, self.bodies, self.grid, self.lists,
                                          self.equations, self.walls, self.pressure, self.eos, self.hooks,
-                                         self.pressure_probes, self.order.reorder, serial_steps, fb)
+                                         self.pressure_probes, self.order.reorder, serial_steps, fb, self.pour)
             self.probe_points = Probes(c, scene.output, d.track_ids, f, self.kernel, self.grid, self.order.index_of, fb)
             names = [b.name for b in scene.bodies]
             sides = [(name, names.index(name)) for name in scene.output.sides]
             self.diag = Diagnostics(c, f, self.clock, self.walls, self.bodies, self.probe_points, self.effects, sides,
-                                    fb)
+                                    fb, self.pour)
             f.finalize()
             self._tree = fb.finalize()
         except BaseException:
@@ -135,6 +142,8 @@ class Simulation:
         self.order.moved()
         if self.pressure_probes is not None:
             self.pressure_probes.upload()
+        if self.pour is not None:
+            self.pour.upload()
         self.t = 0.0
         self.steps = 0
         self.clock.state.t[None] = 0.0
@@ -144,8 +153,13 @@ class Simulation:
     # The public facts of a simulation (its constants hold the rest).
     @property
     def nf(self) -> int:
-        """Fluid particles."""
+        """Fluid slots: the fluid particles and the reserve's (tisph.sph.pour)."""
         return self.constants.nf
+
+    @property
+    def n_fluid(self) -> int:
+        """Fluid particles at t = 0 (the reserve not counted)."""
+        return self.scene.derived.n_fluid
 
     @property
     def N(self) -> int:
@@ -198,12 +212,16 @@ class Simulation:
         out = {f"clock.{k}": v for k, v in self.clock.read().items()}
         out.update({f"bodies.{k}": v for k, v in self.bodies.work_io.read().items()})
         out.update(self.bodies.hold_arrays())
+        if self.pour is not None:
+            out.update(self.pour.scalars())
         return out
 
     def _restore_clock(self, st) -> None:
         self.clock.write({k: st[f"clock.{k}"] for k in self.clock.keys})
         self.bodies.work_io.write({k: st[f"bodies.{k}"] for k in self.bodies.work.keys})
         self.bodies.restore_holds(st)
+        if self.pour is not None:
+            self.pour.restore(st)
 
     def advance_to(self, t_stop: float, interrupt=None) -> int:
         """Advance to exactly t_stop (the last steps are clipped); return the steps taken.
@@ -300,11 +318,15 @@ class Simulation:
         need = ["kind", *STATE_FIELDS, *RATE_FIELDS] + [k for k in SNAPSHOT_SCALARS if k != "t"]
         need += [f"clock.{k}" for k in self.clock.keys] + [f"bodies.{k}" for k in self.bodies.work.keys]
         need += self.particles.effect_fields()
+        need += self.pour.keys() if self.pour is not None else []
         missing = [k for k in need if k not in z]
         if missing:
             raise SnapshotError(f"not a restart snapshot of this scene: no {', '.join(missing)}"
                                 " (written by an older tisph, or the scene's effects differ?)")
-        if (len(z["kind"]) != self.N or not np.array_equal(z["kind"], self.particles.kind.to_numpy())
+        def slots(kind):  # a reserve slot and a fluid particle are the same kind of slot
+            return np.where(np.asarray(kind) == Kind.RESERVE, Kind.FLUID, kind)
+
+        if (len(z["kind"]) != self.N or not np.array_equal(slots(z["kind"]), slots(self.particles.kind.to_numpy()))
                 or "id" not in z or sorted(z["id"]) != list(range(1, self.N + 1))):
             raise SnapshotError(f"snapshot has {len(z['kind'])} particles of other kinds than the scene's {self.N}")
         # The snapshot's storage order: ids, and the initial positions that go with them.
@@ -314,6 +336,8 @@ class Simulation:
         arrays = {"pid": zpid, "x0": x0_by_id[zpid]}
         arrays.update((k, z[k]) for k in STATE_FIELDS + RATE_FIELDS)
         arrays.update((n, z[n]) for n in self.particles.effect_fields())
+        if self.pour is not None:  # which slots hold water
+            arrays["kind"] = np.asarray(z["kind"], dtype=np.int32)
         self.particles.write(arrays)
         self.order.moved()
         self.pressure.refresh()

@@ -364,6 +364,8 @@ def _picture_class():
             r = ti.static(self.radius_px)
             R = ti.static(int(math.ceil(self.radius_px)))
             for i in range(self.nf):
+                if not self.f.active(i):  # a reserve slot (tisph.sph.pour) is not water
+                    continue
                 c = self._project(self.f.x[i])
                 col = self._pack(self._colour(i, field, lo, hi))
                 ix0 = ti.cast(ti.floor(c[0]), ti.i32)

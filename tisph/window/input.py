@@ -162,7 +162,7 @@ KEYS = {
     "v": WindowAction("record"), "h": WindowAction("hud"), "c": WindowAction("field"),
     "t": WindowAction("realtime"),
 }
-PLACES = {"e": "emitter", "d": "drain"}  # keys that put the emitter / the drain under the pointer (2D)
+PLACES = {"e": "emitter", "d": "drain"}  # keys that put the emitter / the drain under the pointer and on (2D)
 
 
 # ------------------------------------------------------------------ the layer
@@ -215,7 +215,8 @@ class InputLayer:
         if isinstance(ev, Key):
             if ev.name in PLACES and self.pointer is not None and self.dim == 2:
                 w = self.world(*self.pointer)
-                return [SetLive(f"{PLACES[ev.name]}.{c}", w[k]) for k, c in enumerate("xy")]
+                name = PLACES[ev.name]
+                return [SetLive(f"{name}.{c}", w[k]) for k, c in enumerate("xy")] + [SetLive(f"{name}.mode", 1.0)]
             a = KEYS.get(ev.name)
             return [a] if a is not None else []
         self.pointer = (ev.x, ev.y)

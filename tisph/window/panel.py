@@ -36,7 +36,7 @@ def hud_lines(view) -> list[str]:
     lines = [f"t = {sim.t:6.2f} s   {pc.describe_rate()}" + ("   PAUSED" if sb.paused else "")
              + (f"   (time factor {pc.speed:g})" if not math.isinf(pc.speed) and pc.speed < 1 else "")]
     lines.append(f"{pc.fps:4.0f} frames/s  draw: {view.draw_label}")
-    count = f"{sim.nf} fluid" if "fluid_count" not in d else f"{int(d['fluid_count'])} fluid (reserve {int(d.get('reserve', 0))})"
+    count = f"{sim.n_fluid} fluid" if "fluid_count" not in d else f"{int(d['fluid_count'])} fluid (reserve {int(d.get('reserve', 0))})"
     lines.append(f"dx {100 * sb.dx:g} cm  {count} ({sim.N} in all)  c0 {sb.c0:g} u_max")
     if d:
         lines.append(f"max speed {d['max_speed']:.2f} m/s  density error {100 * d['max_density_error']:.2f} %")
@@ -96,7 +96,7 @@ def panel_rows(view) -> list[tuple]:
     if "artificial_viscosity.alpha" in live:
         rows.append(("slider", "viscosity", sb.live_value("artificial_viscosity.alpha"), 0.0, 0.5,
                      lambda v: act.SetLive("artificial_viscosity.alpha", v)))
-    if "emitter.mode" in live:  # pouring and draining: lit up when the solver's emitters land
+    if "emitter.mode" in live:  # pouring and draining (a scene with a reserve: tisph.sph.pour)
         rows.append(("checkbox", "pour (e: emitter to the pointer)", sb.live_value("emitter.mode") > 0,
                      lambda v: act.SetLive("emitter.mode", 1.0 if v else 0.0)))
         rows.append(("slider", "pour /s", sb.live_value("emitter.rate"), 0.0, 5000.0,

@@ -11,6 +11,7 @@ window: the tests drive it with the input layer's actions.
 
 from __future__ import annotations
 
+import math
 import time
 
 from ..errors import TisphError, UsageError
@@ -21,6 +22,10 @@ from .rewind import RewindBuffer
 RESOLUTION_FACTORS = (2.5, 2.0, 1.5, 1.0, 0.75, 0.5)  # the resolutions offered: the scene's dx times these
 C0_FACTORS = (5.0, 7.0, 10.0, 14.0, 20.0)  # the sound speeds offered: c0 = factor x the scene's u_max
 BRUSH = 'effects.brush={kind="pointer"}'
+# The window's reserve for the pointer's emitter, as a share of the scene's fluid: pouring
+# can add half the water again (tisph.sph.pour; its slots cost the light per-particle loops
+# a skipped index each, nothing in the neighbour search).
+WINDOW_RESERVE = 0.5
 POINTER = ("brush.mode", "brush.x", "brush.y", "brush.z", "brush.ux", "brush.uy", "brush.uz")  # not kept
 KEEP_BUILT = 4  # simulations kept built (switching back to one of them takes no compile)
 
@@ -36,12 +41,16 @@ def c0_factor(scene) -> float:
 
 def variant(scene_name, overrides, base, dx: float, c0: float):
     """Scene `scene_name` (with `overrides`; `base` is it loaded) at resolution dx and
-    c0 = c0 x u_max, with the brush in 2D (SceneError when invalid)."""
+    c0 = c0 x u_max, in 2D with the brush and a reserve for the pointer's emitter (at least
+    WINDOW_RESERVE times the fluid; SceneError when invalid)."""
     extra = [f"dx={dx:.6g}"]
     if abs(c0 - c0_factor(base)) > 1e-9:
         extra.append(c0_override(base, c0))
-    extra += [BRUSH] if base.dim == 2 else []
-    return load_scene(scene_name, list(overrides or []) + extra)
+    if base.dim != 2:
+        return load_scene(scene_name, list(overrides or []) + extra)
+    plain = load_scene(scene_name, list(overrides or []) + extra)
+    reserve = max(plain.derived.n_reserve, math.ceil(WINDOW_RESERVE * plain.derived.n_fluid))
+    return load_scene(scene_name, list(overrides or []) + extra + [BRUSH, f"reserve={reserve}"])
 
 
 class Sandbox:
@@ -314,7 +323,7 @@ class Sandbox:
                 for b in range(len(bm.names))]
 
     def describe(self) -> str:
-        return f"dx {100 * self.dx:g} cm, {self.sim.nf} fluid, c0 {self.c0:g} x u_max = {self.scene.derived.c0:.3g} m/s"
+        return f"dx {100 * self.dx:g} cm, {self.sim.n_fluid} fluid, c0 {self.c0:g} x u_max = {self.scene.derived.c0:.3g} m/s"
 
 
 def _warm_accessors(sim, initial) -> None:

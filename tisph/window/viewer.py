@@ -13,8 +13,8 @@ pausing, rewinding (tisph.window.rewind), rebuilding at another resolution or so
 
 Keys: Space pause/resume, n one step, r reset, Left/Right the rewind timeline, Up/Down
 the time factor, g hand the bodies back, t the real-time switch, c the colour field,
-v record, s screenshot, h HUD and panel on/off, e / d the emitter / drain to the pointer
-(scenes with one), Esc or q quit. GGUI 1.7 reports letters, arrows and a few named keys.
+v record, s screenshot, h HUD and panel on/off, e / d the emitter / drain to the pointer (and on)
+(2D), Esc or q quit. GGUI 1.7 reports letters, arrows and a few named keys.
 
 GGUI ends the process when it cannot open a window; `view()` therefore checks for a
 display first and says what to do instead.
@@ -203,7 +203,7 @@ class Viewer:
         self.layout = WindowLayout.of(sb.scene, self.W, self.H)
         self.picture = self.layout.picture_layout(sb.scene)
         self.input = act.InputLayer(self.layout, self.picture, sb.sim.dim, sb.bodies)
-        self.plots = LivePlots(sb.scene, self.layout.plots, self.layout.scale, sb.sim.nf)
+        self.plots = LivePlots(sb.scene, self.layout.plots, self.layout.scale, sb.sim.n_fluid)
         self.overlay = Overlay(line_px=self.layout.scale)
         self._static_key = None
         self._plots_lines = None
@@ -564,7 +564,7 @@ class Viewer:
             span = time.perf_counter() - w0
             self._record_rate()
             acc = self.accuracy.at(dx) if self.accuracy else None
-            rows.append({"dx": dx, "fluid": sb.sim.nf, "sim_per_wall": (sb.sim.t - s0) / span,
+            rows.append({"dx": dx, "fluid": sb.sim.n_fluid, "sim_per_wall": (sb.sim.t - s0) / span,
                          "fps": (self.frames - f0) / span, "error": acc.short() if acc else "",
                          "capacity": self.pacer.capacity()})
         print(f"| resolution | fluid particles | simulated s per wall s | frames/s | error vs {self._ref_label()} |")
@@ -581,13 +581,14 @@ class Viewer:
     # ------------------------------------------------------------------ the end
     def report(self) -> dict:
         """What the window did, for tests and scripts: time, frames, the resolution, the
-        bodies now, the largest speed seen, the recordings and screenshots written."""
+        bodies now, the largest speed seen, the water poured, the recordings and screenshots written."""
         sb = self.sandbox
         d = sb.sim.diagnostics() if sb.sim is not None else {}
         return {"t": sb.sim.t if sb.sim else None, "frames": self.frames, "steps": self.steps_total, "dx": sb.dx,
-                "fluid": sb.sim.nf if sb.sim else None, "draw": self.path_name, "draw_ms": self.path_ms,
+                "fluid": sb.sim.n_fluid if sb.sim else None, "draw": self.path_name, "draw_ms": self.path_ms,
                 "bodies": [{k: b[k] for k in ("name", "at", "mode")} for b in sb.bodies()] if sb.sim else [],
                 "max_speed_seen": self.max_speed_seen, "kinetic_energy": d.get("kinetic_energy"),
+                "fluid_count": d.get("fluid_count"), "emitted_mass": d.get("emitted_mass"),
                 "recordings": self.recordings, "screenshots": self.screenshots, "builds": sb.builds}
 
     max_speed_seen = 0.0
