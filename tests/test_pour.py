@@ -127,3 +127,24 @@ def test_bad_sources_and_sinks_name_the_key(change, key):
     with pytest.raises(SceneError) as e:
         _scene(**change)
     assert key in str(e.value)
+
+
+def test_3d_with_verlet_lists_pours_and_drains_and_keeps_the_mass():
+    """In 3D the passes walk Verlet lists: any exchange with the reserve makes them stale, so
+    a drained particle is in no list and an emitted one in its neighbours'."""
+    from tisph.scene.format import load_scene
+    from tisph.sph.simulation import Simulation
+
+    s = load_scene("dam_break_3d", ["dx=0.05", "source=[{at=[0.9,0.2,0.4], radius=0.06, rate=0.02,"
+                                    " velocity=[0.0,0.0,-1.0]}]", "sink=[{min=[0.0,0.0,0.0], max=[0.15,0.4,0.08]}]"])
+    sim = Simulation(s)
+    assert sim.lists is not None
+    sim.advance_to(0.3)
+    d, st = sim.diagnostics(), sim.state()
+    m = sim.constants.m
+    assert d["emitted_mass"] > 0 and d["drained_mass"] > 0
+    assert d["fluid_mass"] == pytest.approx(sim.n_fluid * m + d["emitted_mass"] - d["drained_mass"], abs=1e-3)
+    fl = st["kind"] == 0
+    assert not np.any(fl & (st["x"][:, 0] <= 0.15) & (st["x"][:, 1] <= 0.4) & (st["x"][:, 2] <= 0.08))
+    assert d["lost"] == 0 and d["inside_solid"] == 0 and d["nonfinite"] == 0 and d["max_density_error"] < 0.05
+    sim.close()

@@ -231,3 +231,28 @@ def test_deterministic_runs_above_the_serial_limit_are_bitwise_equal(tmp_path):
         snaps.append(dict(np.load(sorted((out / "snapshots").glob("*.npz"))[-1])))
     assert float(snaps[0]["t"]) == pytest.approx(0.0002)
     assert _differing(snaps[0], snaps[1]) == []
+
+
+@pytest.mark.slow
+def test_the_papers_scene_at_1_cm_runs_its_6_s_and_agrees_with_2_cm(tmp_path):
+    """The gate scene at half its dx (1 cm, 10 404 fluid) for its full 6 s with the default
+    physics, as `tisph run` runs it: no guard stop, nothing lost, inside a solid or
+    non-finite, the mechanical energy never above its start by more than 0.1 %, and the share
+    past the gate at 2.4 s within 3 % of the 2 cm run's (measured: 35.86 % vs 35.91 %; 471 s
+    wall on 2 threads)."""
+    import csv
+
+    shares = {}
+    for dx in (0.02, 0.01):
+        out = tmp_path / f"gate_{dx}"
+        assert cli.main(["run", "gate", "--set", f"dx={dx}", "--out", str(out), "--quiet"]) == 0
+        rows = list(csv.DictReader(open(out / "series.csv")))
+        assert float(rows[-1]["t"]) == pytest.approx(6.0)
+        for r in rows:
+            assert r["lost"] == r["inside_solid"] == r["nonfinite"] == "0", r
+        e = [float(r["mechanical_energy"]) for r in rows]
+        assert max(e) <= e[0] * 1.001
+        n = json.loads((out / "run.json").read_text())["fluid_particles"]
+        at = min(rows, key=lambda r: abs(float(r["t"]) - 2.4))
+        shares[dx] = float(at["gate_right"]) / n
+    assert shares[0.01] == pytest.approx(shares[0.02], rel=0.03)

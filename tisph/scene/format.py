@@ -99,7 +99,8 @@ class Source:
     radius: float = param("float", 0.0, "m", "radius of the disc (3D: ball) of lattice points (0: the centre only)",
                           lo=0.0)
     rate: float = param("float", unit="m^dim/s", doc="volume emitted per second (2D: m^2/s, per metre of depth);"
-                        " rate / dx^dim particles per second, mass rate rho0 x rate", lo=0.0, lo_open=True)
+                        " rate / dx^dim particles per second, mass rate rho0 x rate, as far as the water leaves"
+                        " the points (a point takes its next particle when it is free again)", lo=0.0, lo_open=True)
     velocity: tuple = param("vec", None, "m/s", "velocity of the emitted water (default zero)")
     t0: float = param("float", 0.0, "s", "start of the emission", lo=0.0)
     t1: float | None = param("float", None, "s", "end of the emission (default: never)", lo=0.0)
