@@ -36,11 +36,7 @@ from .probes import PressureProbes, Probes
 from .schedule import Periodic, run_events
 from .walls import Walls
 
-# On CPU, below this count batches of steps run serially in one launch. Measured on the 2-core
-# VM (gate scene, 2 threads, interleaved rounds, medians, ms a step, serial batches vs parallel
-# passes): 784 particles 0.27 / 0.53, 1783 0.48 / 0.59, 3534 1.30 / 1.38, 5943 2.13 / 2.27,
-# 12612 4.38 / 4.35 (even). A machine with more cores gains from the parallel passes sooner.
-SERIAL_STEPS_BELOW = 8_000
+SERIAL_STEPS_BELOW = 2_500  # on CPU, below this count batches of steps run serially in one launch (measured: gate at 1.8k particles 0.84 vs 0.91 ms a step, 3.5k 2.27 vs 1.85 ms)
 SERIAL_BELOW = 60_000  # on CPU, light per-particle loops run serially below this count
 # (a parallel loop costs ~60 us of thread dispatch on a 2-core VM; see tisph bench)
 
