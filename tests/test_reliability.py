@@ -138,8 +138,9 @@ def test_kill_9_leaves_valid_files_and_resume_latest_continues_exactly(tmp_path,
 def test_signal_stops_with_status_and_snapshot_and_resumes_exactly(tmp_path, reference_sig, sig):
     out = tmp_path / "run"
     proc = _start([*RUN_SIG, "--out", str(out)], tmp_path)
-    _wait_rows(proc, out / "series.csv", 2)  # the row at t = 0.1 is out; the next is ~6 batches away
-    time.sleep(0.2)
+    # The row at t = 0.1 is out; the signal goes at once (0.2 s of simulated time, about 700
+    # steps, are left: on an idle CPU a fraction of a second, so a pause here let the run end).
+    _wait_rows(proc, out / "series.csv", 2)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err

@@ -12,6 +12,7 @@ from enum import IntEnum
 import numpy as np
 
 from ..scene import geometry
+from .. import device
 from ..device import ti
 
 
@@ -147,7 +148,7 @@ class Particles:
         for name, comps, typ in CORE_FIELDS:
             self._new(name, getattr(ti, typ), dim if comps == "dim" else None)
 
-    @ti.func
+    @device.func
     def active(self, i):
         """Fluid slot i holds water (not a reserve slot); constant True without a reserve, so
         a scene without one compiles no test."""
