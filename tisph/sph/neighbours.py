@@ -38,11 +38,11 @@ class NeighbourGrid:
     """
 
     def __init__(self, fb: ti.FieldsBuilder, layout, n: int, dim: int, serial_light: bool,
-                 serial_count: bool = False, n_fluid: int | None = None, kind=None):
+                 serial_count: bool = False, n_fluid: int | None = None, particles=None):
         """layout: tisph.scene.geometry.GridLayout (cell edge, cells per reach, the arrays);
-        with a parking cell (`layout.parked`), `kind` is the particles' kind field: a fluid
-        slot out of use (Kind.RESERVE) is counted in the parking cell, which comes last in
-        the fluid's order and which no walk visits."""
+        with a parking cell (`layout.parked`), `particles` are the particle fields: a fluid
+        slot out of use (not `particles.active`) is counted in the parking cell, which comes
+        last in the fluid's order and which no walk visits."""
         self.dim = dim
         self.n = n
         self.nf = n if n_fluid is None else int(n_fluid)
@@ -53,9 +53,9 @@ class NeighbourGrid:
         self.n_cells = layout.n_cells
         self.parked = layout.parked
         self.n_slots = layout.n_slots
-        self.kind = kind
-        if self.parked and kind is None:
-            raise ValueError("a grid with a parking cell needs the particles' kind field")
+        self.particles = particles
+        if self.parked and particles is None:
+            raise ValueError("a grid with a parking cell needs the particle fields")
         self.n_blocks = layout.n_blocks
         self.serial_light = serial_light
         self.serial_count = serial_light or serial_count  # fixes the order within cells
@@ -74,10 +74,10 @@ class NeighbourGrid:
 
     @ti.func
     def in_use(self, i):
-        """Fluid slot i holds water (constant True without a parking cell)."""
+        """Fluid slot i holds water (Particles.active; constant True without a parking cell)."""
         on = True
         if ti.static(self.parked):
-            on = self.kind[i] == 0
+            on = self.particles.active(i)
         return on
 
     @ti.func
@@ -134,7 +134,7 @@ class NeighbourGrid:
             if self._on(gated):
                 c = self.linear(self.cell_coord(x[i]))
                 if ti.static(self.parked):
-                    if i < self.nf and self.kind[i] != 0:  # a reserve slot: the parking cell
+                    if i < self.nf and not self.in_use(i):  # a reserve slot: the parking cell
                         c = self.n_cells
                 self.cell_of[i] = c
                 if i < self.nf:

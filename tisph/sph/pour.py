@@ -68,7 +68,9 @@ class Pour:
         self.sources = tuple((float(q.rate) / scene.dx ** scene.dim, tuple(map(float, q.velocity)), float(q.t0),
                               float("inf") if q.t1 is None else float(q.t1)) for q in scene.sources)
         self.pointer = bool(pointer) and c.dim == 2
-        self.offsets = geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim) if self.pointer else np.zeros((0, c.dim))
+        # the pointer emitter's lattice offsets (in dx), baked into the kernel
+        self.offsets = (tuple(tuple(float(v) for v in row) for row in geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim))
+                        if self.pointer else ())
         self.n_points = len(pts)
         self.points = ti.Vector.field(c.dim, ti.f32)
         self.owed = ti.field(ti.f32)  # per source, then the pointer's emitter
@@ -81,7 +83,6 @@ class Pour:
         self._pts = pts.astype(np.float32)
         self.effect_fields = tuple(f.fields[n] for n in f.effect_fields())
         self.rho_new = float(eos.density_host(np.zeros(1))[0])
-        self.offsets_t = tuple(tuple(float(v) for v in row) for row in self.offsets)
         if self.pointer:  # off until the window turns them on; rate in particles per simulated s
             self.emitter = {k: live.add(f"emitter.{k}", v) for k, v in
                             (("mode", 0.0), ("rate", EMITTER_RATE), ("x", 0.0), ("y", 0.0))}
@@ -144,7 +145,7 @@ class Pour:
                         centre = ti.Vector([self.emitter["x"][None], self.emitter["y"][None]])
                         for o in ti.static(range(n_off)):
                             if self.owed[k] >= 1.0 and slot < c.nf:
-                                off = ti.static(self.offsets_t[o])
+                                off = ti.static(self.offsets[o])
                                 p = centre + c.dx * ti.Vector([off[0], off[1]])
                                 if self._free(p):
                                     slot = self._next_slot(slot)

@@ -94,7 +94,7 @@ class Simulation:
             self.bodies = device.compile(BodyMotion)(scene, self.solids, fb, speed)
             grid = geometry.solver_grid(c.dim, c.radius, c.N, c.domain_lo, c.domain_hi, c.nf, reserve)
             self.grid = NeighbourGrid(fb, grid, c.N, c.dim, serial_light, serial_count=self.deterministic, n_fluid=c.nf,
-                                      kind=f.kind if reserve else None)
+                                      particles=f if reserve else None)
             layout = geometry.list_layout(c.N, c.dim, c.dx, c.radius)
             # The passes' pairs: Verlet lists over the grid (3D), or the grid's walk itself.
             self.lists = NeighbourList(fb, self.grid, c.radius, layout, c.nbody0) if layout else None
