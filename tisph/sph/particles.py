@@ -175,7 +175,10 @@ class Particles:
 
     def finalize(self):
         """Allocate one scratch field per kind of field (for reordering); no field after this."""
-        for spec in set(self._specs.values()):
+        # In the order the specs first appear (a set's order changes from process to process
+        # with Python's hash seed, and the fields' layout is part of every kernel's key in
+        # Taichi's offline cache: each process would compile every kernel again).
+        for spec in dict.fromkeys(self._specs.values()):
             dtype, n = spec
             f = ti.field(dtype) if n is None else ti.Vector.field(n, dtype)
             self._fb.dense(ti.i, self.n).place(f)
