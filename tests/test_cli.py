@@ -112,3 +112,25 @@ def test_bench_throughput_small_case(tmp_path, capsys):
 def test_bench_unknown_size(capsys):
     assert cli.main(["bench", "--sizes", "huge"]) == 2
     assert "--sizes: unknown case 'huge'" in capsys.readouterr().err
+
+
+def test_a_second_process_loads_every_kernel_from_the_offline_cache(tmp_path):
+    """Two runs of a scene under different Python hash seeds: the second compiles nothing (its
+    kernels' keys in Taichi's offline cache are the first's). A layout that followed a set's
+    order, which changes with the hash seed, made every process compile every kernel again."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    cache = tmp_path / "cache"
+    kernels = {}
+    for seed in ("1", "2"):
+        env = dict(os.environ, TISPH_CACHE_DIR=str(cache), PYTHONHASHSEED=seed, PYTHONPATH=str(ROOT))
+        res = subprocess.run([sys.executable, "-m", "tisph", "run", str(SCENES / "free_fall.toml"), "--until", "0.01",
+                              "--out", str(tmp_path / f"run{seed}"), "--quiet"], env=env, capture_output=True,
+                             text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+        kernels[seed] = sorted(p.name for p in cache.glob("*.tic"))
+    assert kernels["1"] and kernels["2"] == kernels["1"]

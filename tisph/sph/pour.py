@@ -68,15 +68,18 @@ class Pour:
         self.sources = tuple((float(q.rate) / scene.dx ** scene.dim, tuple(map(float, q.velocity)), float(q.t0),
                               float("inf") if q.t1 is None else float(q.t1)) for q in scene.sources)
         self.pointer = bool(pointer) and c.dim == 2
-        # the pointer emitter's lattice offsets (in dx), baked into the kernel
-        self.offsets = (tuple(tuple(float(v) for v in row) for row in geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim))
-                        if self.pointer else ())
+        # The pointer emitter's lattice offsets (in dx) follow the sources' points in `points`:
+        # a loop at run time over them, one copy of the emitting code in the kernel (unrolled
+        # over 13 offsets it made the window's step take 38 + 62 s instead of 8 + 6 s to compile).
+        offsets = geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim) if self.pointer else np.zeros((0, c.dim))
+        self.n_offsets = len(offsets)
         self.n_points = len(pts)
+        pts = np.concatenate([pts.reshape(-1, c.dim), offsets.astype(pts.dtype)])
         self.points = ti.Vector.field(c.dim, ti.f32)
         self.owed = ti.field(ti.f32)  # per source, then the pointer's emitter
         self.book = ti.Struct.field({k: ti.f32 for k in BOOK})
         self.changed = ti.field(ti.i32)  # an exchange happened this step (the lists are stale)
-        fields_builder.dense(ti.i, max(1, self.n_points)).place(self.points)
+        fields_builder.dense(ti.i, max(1, self.n_points + self.n_offsets)).place(self.points)
         fields_builder.dense(ti.i, len(self.sources) + 1).place(self.owed)
         fields_builder.place(self.book, self.changed)
         self.book_io = ScalarBlock(self.book)
@@ -91,7 +94,7 @@ class Pour:
 
     def upload(self) -> None:
         """The sources' points onto the device (once the fields exist)."""
-        if self.n_points:
+        if len(self._pts):
             self.points.from_numpy(self._pts)
 
     # ------------------------------------------------------------------ the step's exchange
@@ -140,13 +143,12 @@ class Pour:
                 if ti.static(self.pointer):
                     k = ti.static(len(self.sources))
                     if self.emitter["mode"][None] > 0.0:
-                        n_off = ti.static(len(self.offsets))
+                        n_off = ti.static(self.n_offsets)
                         self.owed[k] = ti.min(self.owed[k] + self.emitter["rate"][None] * dt, float(n_off))
                         centre = ti.Vector([self.emitter["x"][None], self.emitter["y"][None]])
-                        for o in ti.static(range(n_off)):
+                        for o in range(n_off):
                             if self.owed[k] >= 1.0 and slot < c.nf:
-                                off = ti.static(self.offsets[o])
-                                p = centre + c.dx * ti.Vector([off[0], off[1]])
+                                p = centre + c.dx * self.points[ti.static(self.n_points) + o]
                                 if self._free(p):
                                     slot = self._next_slot(slot)
                                     if slot < c.nf:
