@@ -203,8 +203,17 @@ class Integrator:
         with the clock and the particles' update passed over (so it compiles once)."""
         self.pressure.refresh()
         self.starting[None] = 1
-        self.fused_step()
+        self._one_step()
         self.starting[None] = 0
+
+    def _one_step(self) -> None:
+        """One step in one launch: where the scene runs serially, the batch kernel for one
+        step (its passes are the same, so a small scene compiles the step once, not as both
+        kernels: about 4 s on a small CPU), else the step kernel."""
+        if self.serial_steps:
+            self.fused_steps(1)
+        else:
+            self.fused_step()
 
     @ti.kernel
     def fused_step(self):
@@ -269,7 +278,7 @@ class Integrator:
         """One step (launches only; nothing is read back). `fused=False` launches the passes
         as kernels of their own (the same loops; tisph bench's split of a step by kernel)."""
         if fused:
-            self.fused_step()
+            self._one_step()
         else:
             self.predict()
             if self.lists is not None:

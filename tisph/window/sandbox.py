@@ -121,10 +121,10 @@ class Sandbox:
         """(Re)build the simulation at (dx, c0), t = 0, the kept live parameters set again.
         A scene that is invalid or too large raises before the current one is touched.
 
-        Building compiles every kernel of the step for that resolution (Taichi bakes the
-        counts and lengths in): tens of seconds on a small CPU, the offline cache does not
-        help within one process. So the last KEEP_BUILT simulations stay built, and going
-        back to one of them only restores its t = 0 state."""
+        The first build at a resolution compiles every kernel of the step for it (Taichi
+        bakes the counts and lengths in): tens of seconds on a small CPU; later builds load
+        them from Taichi's offline cache (a few seconds). The last KEEP_BUILT simulations
+        stay built, and going back to one of them only restores its t = 0 state."""
         from ..sph.simulation import Simulation
 
         key = (round(float(dx), 9), round(float(c0), 6))

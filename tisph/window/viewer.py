@@ -176,8 +176,8 @@ class Viewer:
         self.recordings: list = []
         self.screenshots: list = []
         self.book = rates if rates is not None else RateBook()
-        print(f"tisph: view {scene_name}: building the simulation (the first build at a resolution compiles"
-              " its kernels: tens of seconds on a small CPU) ...", flush=True)
+        print(f"tisph: view {scene_name}: building the simulation (the first build at a resolution on this"
+              " machine compiles its kernels: tens of seconds on a small CPU) ...", flush=True)
         self.sandbox = Sandbox(scene_name, overrides, arch, dx=dx, c0=c0, max_memory=max_memory,
                                window=(width, height))
         if dx is not None and float(dx) not in self.sandbox.ladder:
@@ -370,7 +370,7 @@ class Viewer:
 
     def rebuild(self, dx=None, c0=None) -> None:
         """Rebuild at another resolution / sound speed (a frame saying so first: the first
-        build at a resolution compiles for tens of seconds here)."""
+        build at a resolution on a machine compiles for tens of seconds)."""
         sb = self.sandbox
         dx = sb.dx if dx is None else dx
         c0 = sb.c0 if c0 is None else c0
