@@ -148,3 +148,24 @@ def test_3d_with_verlet_lists_pours_and_drains_and_keeps_the_mass():
     assert not np.any(fl & (st["x"][:, 0] <= 0.15) & (st["x"][:, 1] <= 0.4) & (st["x"][:, 2] <= 0.08))
     assert d["lost"] == 0 and d["inside_solid"] == 0 and d["nonfinite"] == 0 and d["max_density_error"] < 0.05
     sim.close()
+
+
+def test_a_run_that_starts_dry_counts_the_steps_of_the_water_it_pours(tmp_path):
+    """The run's cost counts the fluid particle-steps of the water there is (the fluid count
+    at each output time, between two of them their mean), not those of the initial fluid:
+    a tank that starts dry does fluid particle-steps once the source pours."""
+    import csv
+
+    from tisph.run.runner import RunOptions, run
+
+    dry = _scene(fluid=[], sink=[])
+    assert dry.derived.n_fluid == 0
+    res = run(dry, RunOptions(out=tmp_path / "run", until=0.3, quiet=True))
+    s = res.summary
+    with open(tmp_path / "run" / "series.csv") as f:
+        rows = list(csv.DictReader(f))
+    counts = [float(r["fluid_count"]) for r in rows]
+    assert counts[0] == 0 and counts[-1] > 0
+    fluid_steps = s["particle_steps_per_second"] * s["wall_seconds"]
+    # between what the water at the end would do over every step and nothing
+    assert 0 < fluid_steps < counts[-1] * s["steps"]

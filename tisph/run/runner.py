@@ -198,6 +198,10 @@ class Run:
         self.broken = None  # the OutputError that ended the run
         self.at_once = False  # a second signal stopped it inside a batch of steps
         self.meter_s = 0.0
+        # Fluid particle-steps of a scene that pours (its fluid count changes): the count at
+        # each output time times the steps since the one before (the mean of both ends).
+        self.fluid_steps = 0.0
+        self.fluid_mark = None  # (steps, fluid count) at the last output time
 
     def execute(self) -> RunResult:
         self.check()
@@ -278,6 +282,11 @@ class Run:
         """An output time: the rows, the progress line, the guard's check, the meter's sample."""
         d = self.writer.write(sim)
         self.progress.update(sim.t, sim.steps)
+        if sim.pour is not None:
+            n = float(d["fluid_count"])
+            if self.fluid_mark is not None:
+                self.fluid_steps += 0.5 * (self.fluid_mark[1] + n) * (sim.steps - self.fluid_mark[0])
+            self.fluid_mark = (sim.steps, n)
         if self.guard is not None:
             reason = self.guard.check(d)
             if reason:
@@ -313,6 +322,8 @@ class Run:
         that cannot be written stops it; the wall time of the stepping, the meter's taken out."""
         t0 = time.perf_counter()
         self.steps0 = self.sim.steps
+        if self.sim.pour is not None and self.fluid_mark is None:  # a resumed run writes no row here
+            self.fluid_mark = (self.sim.steps, float(self.sim.diagnostics()["fluid_count"]))
         try:
             run_events(self.sim, self.until, self.events(), should_stop=lambda sm: self.failure is not None,
                        interrupt=self.stop)
@@ -340,7 +351,10 @@ class Run:
     def costs(self) -> dict:
         """What the run cost and covered: run.json's counts and timings, a study's cost columns."""
         sim, steps = self.sim, self.sim.steps - self.steps0
-        pps = sim.n_fluid * steps / self.wall if self.wall > 0 else 0.0
+        fluid_steps = sim.n_fluid * steps
+        if sim.pour is not None and self.fluid_mark is not None:
+            fluid_steps = self.fluid_steps + self.fluid_mark[1] * (sim.steps - self.fluid_mark[0])
+        pps = fluid_steps / self.wall if self.wall > 0 else 0.0
         return {"simulated_time": sim.t, "steps": steps, "total_steps": sim.steps, "wall_seconds": self.wall,
                 "compile_seconds": self.compile_s, "fluid_particles": sim.n_fluid, "particles": sim.N,
                 "particle_steps_per_second": pps}
