@@ -68,9 +68,10 @@ class Pour:
         self.sources = tuple((float(q.rate) / scene.dx ** scene.dim, tuple(map(float, q.velocity)), float(q.t0),
                               float("inf") if q.t1 is None else float(q.t1)) for q in scene.sources)
         self.pointer = bool(pointer) and c.dim == 2
-        # The pointer emitter's lattice offsets (in dx) follow the sources' points in `points`:
-        # a loop at run time over them, one copy of the emitting code in the kernel (unrolled
-        # over 13 offsets it made the window's step take 38 + 62 s instead of 8 + 6 s to compile).
+        # The pointer emitter's lattice offsets (in dx) follow the sources' points in `points`
+        # and are read in a loop at run time: one copy of the emitting code (the free-point
+        # test's grid walk and the activation) in the step, where 13 unrolled copies made the
+        # gate's step at 5 cm compile about five times as long.
         offsets = geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim) if self.pointer else np.zeros((0, c.dim))
         self.n_offsets = len(offsets)
         self.n_points = len(pts)
@@ -93,7 +94,8 @@ class Pour:
                           (("mode", 0.0), ("radius", DRAIN_RADIUS_DX * c.dx), ("x", 0.0), ("y", 0.0))}
 
     def upload(self) -> None:
-        """The sources' points onto the device (once the fields exist)."""
+        """The sources' points and the pointer emitter's offsets onto the device (once the
+        fields exist)."""
         if len(self._pts):
             self.points.from_numpy(self._pts)
 
