@@ -2,11 +2,14 @@
 
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from conftest import SCENES
+from conftest import ROOT, SCENES
 from tisph import cli
 
 
@@ -118,12 +121,6 @@ def test_a_second_process_loads_every_kernel_from_the_offline_cache(tmp_path):
     """Two runs of a scene under different Python hash seeds: the second compiles nothing (its
     kernels' keys in Taichi's offline cache are the first's). A layout that followed a set's
     order, which changes with the hash seed, made every process compile every kernel again."""
-    import os
-    import subprocess
-    import sys
-
-    from conftest import ROOT
-
     cache = tmp_path / "cache"
     kernels = {}
     for seed in ("1", "2"):

@@ -75,7 +75,7 @@ class Pour:
         offsets = geometry.ball_offsets(EMITTER_RADIUS_DX, c.dim) if self.pointer else np.zeros((0, c.dim))
         self.n_offsets = len(offsets)
         self.n_points = len(pts)
-        pts = np.concatenate([pts.reshape(-1, c.dim), offsets.astype(pts.dtype)])
+        pts = np.concatenate([pts, offsets])
         self.points = ti.Vector.field(c.dim, ti.f32)
         self.owed = ti.field(ti.f32)  # per source, then the pointer's emitter
         self.book = ti.Struct.field({k: ti.f32 for k in BOOK})
